@@ -1,0 +1,89 @@
+"""Matplotlib figures. Imports matplotlib (Agg backend) only when called."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from . import se2
+from .errors import PokeplanError
+from .objects import ObjectSpec
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, path):
+    path = Path(path)
+    try:
+        fig.savefig(path, dpi=130, bbox_inches="tight")
+    except OSError as exc:
+        raise PokeplanError(f"cannot write plot {path}: {exc.strerror}") from None
+    finally:
+        _pyplot().close(fig)
+
+
+def busiest_contact(s, window: float) -> float:
+    """The contact parameter whose ``±window`` neighbourhood (in s, wrapped) holds most samples."""
+    s = np.sort(np.asarray(s, dtype=float))
+    if len(s) == 0:
+        raise PokeplanError("the dataset is empty")
+    ext = np.concatenate([s - 1.0, s, s + 1.0])
+    counts = np.searchsorted(ext, s + window, side="right") - np.searchsorted(ext, s - window, side="left")
+    return float(s[int(np.argmax(counts))])
+
+
+def plot_exploration(spec: ObjectSpec, arrays: dict, path, contact_s: float | None = None,
+                     window_m: float = 0.004, max_pushes: int = 40):
+    """Fig. 3 of Kayser et al.: pushes that share (nearly) one contact point.
+
+    Draws, in the object frame before the push, the object's footprint, each
+    selected push as a line from its contact along its direction for its
+    distance, and the footprint after the push. Left: the chosen contact;
+    right: every sample's displacement (dx, dy) coloured by dgamma.
+    """
+    plt = _pyplot()
+    s_all = arrays["s"]
+    window = window_m / spec.contour.perimeter
+    s0 = busiest_contact(s_all, window) if contact_s is None else float(contact_s) % 1.0
+    ds = np.abs(se2.wrap_angle(2 * np.pi * (s_all - s0))) / (2 * np.pi)
+    idx = np.flatnonzero(ds <= window)[:max_pushes]
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 5))
+    base = spec.contour.vertices
+    ax.fill(*np.vstack([base, base[:1]]).T, color="0.85", ec="k", lw=1.5, zorder=3, label="before")
+    cmap = plt.get_cmap("viridis")
+    f = arrays["features"]
+    d_max = max(float(f[idx, 4].max()) if len(idx) else 1.0, 1e-9)
+    for i in idx:
+        x, y, a, b, d = f[i]
+        col = cmap(d / d_max)
+        ang = a + b
+        ax.plot([x - d * np.cos(ang), x], [y - d * np.sin(ang), y], color=col, lw=1.2, zorder=4)
+        fp = spec.footprint_world(arrays["displacement"][i])
+        ax.plot(*np.vstack([fp, fp[:1]]).T, color=col, lw=0.8, alpha=0.8)
+    if len(idx):
+        ax.plot(f[idx[0], 0], f[idx[0], 1], "ro", zorder=5, label="contact")
+    ax.plot(*spec.com_offset, "k+", ms=10, mew=2, zorder=5, label="centre of mass")
+    ax.set_aspect("equal")
+    ax.set_title(f"{spec.name}: {len(idx)} pushes at contact s={s0:.3f} (±{window_m * 1000:.0f} mm)\n"
+                 "lines: push (pusher travel, drawn ending at the contact), outlines: object after")
+    ax.set_xlabel("x (m, object frame)")
+    ax.set_ylabel("y (m, object frame)")
+    ax.legend(loc="upper right", fontsize=8)
+    disp = arrays["displacement"]
+    sc = ax2.scatter(disp[:, 0], disp[:, 1], c=disp[:, 2], s=4, cmap="coolwarm")
+    fig.colorbar(sc, ax=ax2, label="dγ (rad)")
+    ax2.set_aspect("equal")
+    ax2.set_title(f"all {len(disp)} displacements (object frame)")
+    ax2.set_xlabel("dx (m)")
+    ax2.locator_params(axis="x", nbins=5)
+    ax2.set_ylabel("dy (m)")
+    _save(fig, path)
+    return s0, len(idx)

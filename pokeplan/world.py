@@ -1,0 +1,415 @@
+"""The PyBullet push world: a table, one object, a round pusher, obstacles.
+
+World frame: x-y on the table surface (z = 0 is the table top), meters and
+radians. Object poses are SE(2) poses ``(x, y, theta)`` of the object frame
+(the footprint's geometric centre, see :mod:`pokeplan.objects`), not of the
+centre of mass PyBullet tracks: :meth:`PushWorld.observe` subtracts the
+rotated COM offset.
+
+The pusher is a vertical capsule (a rounded cylinder) held by a fixed
+constraint whose target moves at a constant, slow speed (quasi-static). The
+pusher never collides with the table.
+
+Settings that change push outcomes by millimetres (time step, solver
+iterations, speed) live in :class:`WorldConfig` and nowhere else.
+
+PyBullet's pyramid friction model makes friction depend on the object's
+world yaw (bullet3 issue 2590); ``WorldConfig.friction_model = "cone"`` turns
+on Bullet's cone friction, which ``experiments/bench_friction_yaw.py``
+measures against the default.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import se2
+from .errors import MissingDependency, PokeplanError
+from .objects import ObjectSpec, Stroke
+
+__all__ = ["WorldConfig", "PushResult", "PushWorld"]
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """Simulation settings (SI units). Frozen: results depend on every field."""
+
+    time_step: float = 1.0 / 240.0
+    solver_iterations: int = 20
+    push_speed: float = 0.05  # m/s, pusher speed along the stroke
+    pusher_radius: float = 0.01  # m
+    pusher_length: float = 0.03  # m, cylindrical part of the capsule
+    pusher_friction: float = 0.3  # pusher-object Coulomb coefficient
+    pusher_max_force: float = 200.0  # N, constraint force limit
+    clearance: float = 0.005  # m, pre-push point before the contact centre
+    approach_margin: float = 0.001  # m before contact where the approach slows to push_speed
+    transit_speed_factor: float = 4.0  # approach and retreat run this many times faster
+    settle_quiet_steps: int = 10
+    settle_max_steps: int = 240
+    settle_linear_speed: float = 1e-3  # m/s
+    settle_angular_speed: float = 1e-2  # rad/s
+    tip_angle: float = 0.3  # rad of roll/pitch that counts as tipped over
+    table_x: tuple[float, float] = (-0.5, 0.5)
+    table_y: tuple[float, float] = (-0.4, 0.4)
+    friction_model: str = "cone"  # "cone" (near isotropic) or "pyramid" (Bullet default, yaw dependent)
+
+    def __post_init__(self):
+        if self.friction_model not in ("pyramid", "cone"):
+            raise PokeplanError(f"friction_model must be 'pyramid' or 'cone', got {self.friction_model!r}")
+        if self.push_speed <= 0 or self.pusher_radius <= 0 or self.time_step <= 0:
+            raise PokeplanError("push_speed, pusher_radius and time_step must be positive")
+
+
+@dataclass(frozen=True)
+class PushResult:
+    """Outcome of one push.
+
+    Attributes:
+        pose_before, pose_after: object poses (3,) in the world frame.
+        displacement: ``relative(pose_before, pose_after)``, the SE(2)
+            displacement in the object frame before the push.
+        contact_steps: simulation steps with pusher-object contact.
+        tipped: the object's roll or pitch passed ``tip_angle``.
+        off_table: the object's centre left the table's x-y extent or fell.
+        settle_steps: steps spent waiting for the object to stop.
+        max_penetration: deepest pusher-object penetration seen (m).
+    """
+
+    pose_before: np.ndarray
+    pose_after: np.ndarray
+    displacement: np.ndarray
+    contact_steps: int
+    tipped: bool
+    off_table: bool
+    settle_steps: int
+    max_penetration: float = 0.0
+
+    @property
+    def no_contact(self) -> bool:
+        """The pusher never touched the object."""
+        return self.contact_steps == 0
+
+    @property
+    def ok(self) -> bool:
+        """Nothing unexpected happened."""
+        return not (self.tipped or self.off_table or self.no_contact)
+
+    def problems(self) -> list[str]:
+        out = []
+        if self.tipped:
+            out.append("tipped")
+        if self.off_table:
+            out.append("off_table")
+        if self.no_contact:
+            out.append("no_contact")
+        return out
+
+
+def _flush_c_stdout():
+    try:
+        import ctypes
+
+        ctypes.CDLL(None).fflush(None)
+    except (OSError, AttributeError):  # pragma: no cover - no libc symbols (not Linux/macOS)
+        pass
+
+
+def _pybullet():
+    """Import pybullet without the "pybullet build time" banner it prints at import."""
+    if "pybullet" in sys.modules:
+        return sys.modules["pybullet"]
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = [os.dup(1), os.dup(2)]
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 1)
+            os.dup2(null.fileno(), 2)
+            try:
+                import pybullet
+            except ImportError:  # pragma: no cover - a hard dependency, but say so clearly
+                raise MissingDependency("the PyBullet world needs the 'pybullet' package") from None
+            finally:
+                _flush_c_stdout()  # the banner sits in C's stdio buffer until flushed
+    finally:
+        for fd, orig in zip(saved, (1, 2)):
+            os.dup2(fd, orig)
+            os.close(fd)
+    return pybullet
+
+
+class PushWorld:
+    """One PyBullet client holding the table, the object and the pusher.
+
+    Args:
+        spec: the object to push.
+        config: simulation settings.
+        gui: open PyBullet's window instead of DIRECT mode.
+        start_pose: initial object pose (3,); defaults to the origin.
+
+    Use as a context manager or call :meth:`close`. Each instance owns its
+    own physics client, so several worlds can live in one process.
+    """
+
+    def __init__(self, spec: ObjectSpec, config: WorldConfig | None = None, gui: bool = False,
+                 start_pose=(0.0, 0.0, 0.0)):
+        self.p = _pybullet()
+        self.spec = spec
+        self.config = config or WorldConfig()
+        self.gui = gui
+        self.client = self.p.connect(self.p.GUI if gui else self.p.DIRECT)
+        if self.client < 0:
+            raise PokeplanError("could not start PyBullet" + (" with a GUI (is there a display?)" if gui else ""))
+        self.obstacle_ids: list[int] = []
+        self._build()
+        self.reset_object(start_pose)
+
+    # --- construction ----------------------------------------------------------
+    def _build(self):
+        p, c, cfg = self.p, self.client, self.config
+        p.resetSimulation(physicsClientId=c)
+        p.setGravity(0, 0, -9.81, physicsClientId=c)
+        p.setPhysicsEngineParameter(
+            fixedTimeStep=cfg.time_step,
+            numSolverIterations=cfg.solver_iterations,
+            enableConeFriction=1 if cfg.friction_model == "cone" else 0,
+            deterministicOverlappingPairs=1,
+            physicsClientId=c,
+        )
+        if self.gui:
+            p.configureDebugVisualizer(p.COV_ENABLE_GUI, 0, physicsClientId=c)
+            p.resetDebugVisualizerCamera(0.6, 0, -70, [0, 0, 0], physicsClientId=c)
+        plane = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=c)
+        self.table_id = p.createMultiBody(0, plane, physicsClientId=c)
+        p.changeDynamics(self.table_id, -1, lateralFriction=self.spec.friction, physicsClientId=c)
+        self.object_id = self._make_object()
+        self.pusher_id, self.pusher_cid = self._make_pusher()
+
+    def _make_object(self) -> int:
+        p, c, spec = self.p, self.client, self.spec
+        h = spec.height
+        if spec.shape == "box":
+            lo, hi = spec.contour.vertices.min(axis=0), spec.contour.vertices.max(axis=0)
+            half = [(hi[0] - lo[0]) / 2, (hi[1] - lo[1]) / 2, h / 2]
+            shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=c)
+        else:
+            if spec.mesh_vertices is not None:
+                verts = spec.mesh_vertices - np.array([0.0, 0.0, h / 2])
+            else:
+                v2 = spec.contour.vertices
+                verts = np.vstack([np.column_stack([v2, np.full(len(v2), -h / 2)]),
+                                   np.column_stack([v2, np.full(len(v2), h / 2)])])
+            shape = p.createCollisionShape(p.GEOM_MESH, vertices=verts.tolist(), physicsClientId=c)
+        com = [spec.com_offset[0], spec.com_offset[1], 0.0]
+        body = p.createMultiBody(
+            baseMass=spec.mass,
+            baseCollisionShapeIndex=shape,
+            basePosition=[0, 0, h / 2],
+            baseInertialFramePosition=com,
+            physicsClientId=c,
+        )
+        # Bullet multiplies the two bodies' coefficients: the table carries the
+        # object's value, the pusher its own, the object 1.0.
+        p.changeDynamics(body, -1, lateralFriction=1.0, spinningFriction=0.0, rollingFriction=0.0,
+                         linearDamping=0.0, angularDamping=0.0, physicsClientId=c)
+        p.changeVisualShape(body, -1, rgbaColor=[0.85, 0.45, 0.1, 1], physicsClientId=c)
+        return body
+
+    def _make_pusher(self):
+        p, c, cfg = self.p, self.client, self.config
+        shape = p.createCollisionShape(p.GEOM_CAPSULE, radius=cfg.pusher_radius, height=cfg.pusher_length,
+                                       physicsClientId=c)
+        self._pusher_z = max(self.spec.height / 2, cfg.pusher_length / 2 + cfg.pusher_radius + 0.002)
+        self._park = [0.0, 0.0, 1.0]
+        body = p.createMultiBody(baseMass=0.5, baseCollisionShapeIndex=shape, basePosition=self._park,
+                                 physicsClientId=c)
+        p.changeDynamics(body, -1, lateralFriction=cfg.pusher_friction, physicsClientId=c)
+        p.setCollisionFilterPair(body, self.table_id, -1, -1, 0, physicsClientId=c)
+        cid = p.createConstraint(body, -1, -1, -1, p.JOINT_FIXED, [0, 0, 0], [0, 0, 0], self._park,
+                                 physicsClientId=c)
+        p.changeConstraint(cid, self._park, maxForce=cfg.pusher_max_force, physicsClientId=c)
+        p.changeVisualShape(body, -1, rgbaColor=[0.2, 0.2, 0.8, 1], physicsClientId=c)
+        return body, cid
+
+    # --- obstacles (static bodies) --------------------------------------------
+    def add_box_obstacle(self, center, size, yaw: float = 0.0, height: float = 0.1) -> int:
+        """A static box: ``center`` (x, y), ``size`` (x, y extents) in m, ``yaw`` rad."""
+        p, c = self.p, self.client
+        shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=[size[0] / 2, size[1] / 2, height / 2],
+                                       physicsClientId=c)
+        q = p.getQuaternionFromEuler([0, 0, yaw])
+        return self._add_static(shape, [center[0], center[1], height / 2], q)
+
+    def add_cylinder_obstacle(self, center, radius: float, height: float = 0.1) -> int:
+        p, c = self.p, self.client
+        shape = p.createCollisionShape(p.GEOM_CYLINDER, radius=radius, height=height, physicsClientId=c)
+        return self._add_static(shape, [center[0], center[1], height / 2], [0, 0, 0, 1])
+
+    def add_polygon_obstacle(self, points, height: float = 0.1) -> int:
+        """A static convex prism with world-frame footprint ``points`` (M, 2)."""
+        p, c = self.p, self.client
+        v2 = np.asarray(points, dtype=float)
+        verts = np.vstack([np.column_stack([v2, np.zeros(len(v2))]),
+                           np.column_stack([v2, np.full(len(v2), height)])])
+        shape = p.createCollisionShape(p.GEOM_MESH, vertices=verts.tolist(), physicsClientId=c)
+        return self._add_static(shape, [0, 0, 0], [0, 0, 0, 1])
+
+    def _add_static(self, shape, pos, quat) -> int:
+        p, c = self.p, self.client
+        body = p.createMultiBody(0, shape, basePosition=pos, baseOrientation=quat, physicsClientId=c)
+        p.changeVisualShape(body, -1, rgbaColor=[0.5, 0.5, 0.5, 1], physicsClientId=c)
+        p.setCollisionFilterPair(body, self.table_id, -1, -1, 0, physicsClientId=c)
+        self.obstacle_ids.append(body)
+        return body
+
+    # --- state -------------------------------------------------------------------
+    def reset_object(self, pose) -> np.ndarray:
+        """Place the object flat at SE(2) ``pose``, at rest; returns the settled pose."""
+        p, c = self.p, self.client
+        x, y, th = (float(v) for v in pose)
+        off = se2.rotate(np.array(self.spec.com_offset), th)
+        q = p.getQuaternionFromEuler([0, 0, th])
+        p.resetBasePositionAndOrientation(self.object_id, [x + off[0], y + off[1], self.spec.height / 2 + 1e-4],
+                                          q, physicsClientId=c)
+        p.resetBaseVelocity(self.object_id, [0, 0, 0], [0, 0, 0], physicsClientId=c)
+        self._park_pusher()
+        self._settle()
+        return self.observe()
+
+    def observe(self) -> np.ndarray:
+        """The object's SE(2) pose (3,) in the world: geometric centre and yaw."""
+        pos, quat = self.p.getBasePositionAndOrientation(self.object_id, physicsClientId=self.client)
+        rot = np.array(self.p.getMatrixFromQuaternion(quat)).reshape(3, 3)
+        centre = np.asarray(pos) - rot @ np.array([self.spec.com_offset[0], self.spec.com_offset[1], 0.0])
+        yaw = math.atan2(rot[1, 0], rot[0, 0])
+        return np.array([centre[0], centre[1], yaw])
+
+    def _height_and_tilt(self):
+        pos, quat = self.p.getBasePositionAndOrientation(self.object_id, physicsClientId=self.client)
+        qx, qy = quat[0], quat[1]
+        up_z = 1.0 - 2.0 * (qx * qx + qy * qy)  # z component of the object's z axis
+        return pos[2], math.acos(max(-1.0, min(1.0, up_z)))
+
+    def _park_pusher(self):
+        p, c = self.p, self.client
+        p.resetBasePositionAndOrientation(self.pusher_id, self._park, [0, 0, 0, 1], physicsClientId=c)
+        p.resetBaseVelocity(self.pusher_id, [0, 0, 0], [0, 0, 0], physicsClientId=c)
+        p.changeConstraint(self.pusher_cid, self._park, maxForce=self.config.pusher_max_force, physicsClientId=c)
+
+    def _step(self):
+        self.p.stepSimulation(physicsClientId=self.client)
+        if self.gui:
+            time.sleep(self.config.time_step)
+
+    def _settle(self) -> int:
+        p, c, cfg = self.p, self.client, self.config
+        quiet = 0
+        for i in range(cfg.settle_max_steps):
+            self._step()
+            lin, ang = p.getBaseVelocity(self.object_id, physicsClientId=c)
+            if math.hypot(*lin) < cfg.settle_linear_speed and math.hypot(*ang) < cfg.settle_angular_speed:
+                quiet += 1
+                if quiet >= cfg.settle_quiet_steps:
+                    return i + 1
+            else:
+                quiet = 0
+        return cfg.settle_max_steps
+
+    # --- pushing -------------------------------------------------------------------
+    def stroke(self, control) -> Stroke:
+        """The world-frame stroke of object-frame control (s, beta, d) at the current pose."""
+        return self.spec.stroke(self.observe(), np.atleast_2d(control), self.config.pusher_radius,
+                                self.config.clearance)
+
+    def push(self, control) -> PushResult:
+        """Execute one push given as an object-frame control ``(s, beta, d)``.
+
+        Approach: the pusher is placed at the pre-push point (collision-free for
+        a convex object). Push: it moves along the push direction through the
+        clearance and then ``d`` meters at ``push_speed``. Retreat: it backs off
+        by the clearance and is parked above the table. Then the object settles.
+        """
+        before = self.observe()
+        st = self.spec.stroke(before, np.atleast_2d(control), self.config.pusher_radius, self.config.clearance)
+        start = st.prepush[0]
+        u = st.direction[0]
+        length = self.config.clearance + float(np.atleast_2d(control)[0, 2])
+        return self._execute_line(before, start, u, length)
+
+    def push_world(self, start_world, end_world) -> PushResult:
+        """Push along a world-frame line: pusher centre from ``start_world`` to ``end_world`` (x, y)."""
+        before = self.observe()
+        a, b = np.asarray(start_world, float), np.asarray(end_world, float)
+        length = float(np.hypot(*(b - a)))
+        if length <= 0:
+            raise PokeplanError("a push needs distinct start and end points")
+        return self._execute_line(before, a, (b - a) / length, length)
+
+    def _execute_line(self, before, start, u, length) -> PushResult:
+        p, c, cfg = self.p, self.client, self.config
+        z = self._pusher_z
+        p.resetBasePositionAndOrientation(self.pusher_id, [start[0], start[1], z], [0, 0, 0, 1], physicsClientId=c)
+        p.resetBaseVelocity(self.pusher_id, [0, 0, 0], [0, 0, 0], physicsClientId=c)
+        slow = cfg.push_speed * cfg.time_step
+        fast = slow * cfg.transit_speed_factor
+        # approach fast through the free part of the clearance, then push slowly
+        free = max(0.0, min(length, cfg.clearance - cfg.approach_margin))
+        travel = [min(k * fast, free) for k in range(1, math.ceil(free / fast) + 1)] if free > 0 else []
+        travel += [min(free + k * slow, length) for k in range(1, max(1, math.ceil((length - free) / slow)) + 1)]
+        contact_steps = 0
+        max_penetration = 0.0
+        for t in travel:
+            target = [start[0] + u[0] * t, start[1] + u[1] * t, z]
+            p.changeConstraint(self.pusher_cid, target, maxForce=cfg.pusher_max_force, physicsClientId=c)
+            self._step()
+            pts = p.getContactPoints(self.pusher_id, self.object_id, physicsClientId=c)
+            if pts:
+                contact_steps += 1
+                max_penetration = max(max_penetration, -min(pt[8] for pt in pts))
+        end = start + u * length
+        for k in range(1, math.ceil(cfg.clearance / fast) + 1):
+            t = min(k * fast, cfg.clearance)
+            target = [end[0] - u[0] * t, end[1] - u[1] * t, z]
+            p.changeConstraint(self.pusher_cid, target, maxForce=cfg.pusher_max_force, physicsClientId=c)
+            self._step()
+        self._park_pusher()
+        settle = self._settle()
+        after = self.observe()
+        height, tilt = self._height_and_tilt()
+        off = not (cfg.table_x[0] <= after[0] <= cfg.table_x[1] and cfg.table_y[0] <= after[1] <= cfg.table_y[1]) \
+            or height < 0.0
+        return PushResult(
+            pose_before=before,
+            pose_after=after,
+            displacement=se2.relative(before, after),
+            contact_steps=contact_steps,
+            tipped=tilt > cfg.tip_angle,
+            off_table=bool(off),
+            settle_steps=settle,
+            max_penetration=max_penetration,
+        )
+
+    # --- lifetime -----------------------------------------------------------------
+    def close(self):
+        if self.client is not None and self.client >= 0:
+            try:
+                self.p.disconnect(physicsClientId=self.client)
+            except Exception:  # already disconnected (e.g. GUI window closed)
+                pass
+            self.client = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def __del__(self):
+        if getattr(self, "client", None) is not None:
+            self.close()
