@@ -194,5 +194,147 @@ def dataset_plot(path, out, contact):
     click.echo(f"wrote {out}: {n} pushes at contact s={s0:.3f}")
 
 
+# --- forward model ---------------------------------------------------------------------
+def _parse_hidden(text: str) -> tuple[int, ...]:
+    try:
+        widths = tuple(int(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise PokeplanError(f"--hidden takes widths like 100 or 128,128, got {text!r}") from None
+    if not widths:
+        raise PokeplanError("--hidden needs at least one width")
+    return widths
+
+
+def _load_training_data(path):
+    from .dataset import Dataset
+
+    with Dataset.open(path) as ds:
+        a = ds.arrays()
+        return ds.spec, a, ds.object_ids()
+
+
+def _metrics_table(rows: dict) -> str:
+    lines = [f"{'predictor':24s} {'n':>5s} {'translation (mm)':>17s} {'angle (rad)':>12s} {'SE(2)':>8s}"]
+    for name, m in rows.items():
+        lines.append(f"{name:24s} {m.n:5d} {m.translation_error_m * 1000:17.2f} {m.angle_error_rad:12.4f} "
+                     f"{m.se2_error:8.4f}")
+    return "\n".join(lines)
+
+
+@main.command()
+@click.argument("data", type=click.Path())
+@click.option("--out", type=click.Path(), required=True, help="Model file to write (.safetensors).")
+@click.option("--epochs", default=800, show_default=True, type=int, help="Most epochs (early stopping ends sooner).")
+@click.option("--patience", default=60, show_default=True, type=int, help="Epochs without validation gain.")
+@click.option("--hidden", default="100", show_default=True, help="Hidden widths, e.g. 100 or 128,128.")
+@click.option("--activation", type=click.Choice(["relu", "tanh", "elu"]), default="relu", show_default=True)
+@click.option("--eta", default=0.5, show_default=True, type=float, help="Orientation weight of the SE(2) loss.")
+@click.option("--lr", default=1e-3, show_default=True, type=float, help="Adam learning rate.")
+@click.option("--weight-decay", default=0.0, show_default=True, type=float)
+@click.option("--batch-size", default=64, show_default=True, type=int)
+@click.option("--search", "n_search", default=0, type=int, help="Run N hyperopt TPE trials first.")
+@click.option("--seed", default=0, show_default=True, type=int, help="Split, initialisation and search seed.")
+@click.option("--plot", type=click.Path(dir_okay=False), default=None, help="Learning curves and predictions PNG.")
+@click.option("--json", "as_json", is_flag=True, help="Print the metrics as JSON.")
+def fit(data, out, epochs, patience, hidden, activation, eta, lr, weight_decay, batch_size, n_search, seed, plot,
+        as_json):
+    """Train a forward model on an exploration dataset."""
+    from tqdm import tqdm
+
+    from . import model as fm
+
+    out_path = Path(out)
+    if out_path.is_dir():
+        raise PokeplanError(f"--out {out} is a directory; give a file name such as model.safetensors")
+    if out_path.parent and not out_path.parent.exists():
+        raise PokeplanError(f"--out: directory {out_path.parent} does not exist")
+    config = fm.ModelConfig(hidden=_parse_hidden(hidden), activation=activation, eta=eta, learning_rate=lr,
+                            weight_decay=weight_decay, batch_size=batch_size, max_epochs=epochs, patience=patience)
+    spec, a, ids = _load_training_data(data)
+    fm.check_training_data(a["features"], a["displacement"], ids)
+    quiet = as_json or None
+    if n_search > 0:
+        bar = tqdm(total=n_search, desc="hyperopt", unit="trial", file=sys.stderr, disable=quiet)
+
+        def on_trial(t):
+            bar.update(1)
+            bar.set_postfix(best=f"{min(bar_best + [t.val_loss]):.4f}", refresh=False)
+            bar_best.append(t.val_loss)
+
+        bar_best: list[float] = []
+        result, trials = fm.search(a["features"], a["displacement"], n_search, seed=seed, base=config,
+                                   object_spec=spec.to_dict(), object_ids=ids, on_trial=on_trial)
+        bar.close()
+        if not as_json:
+            click.echo(f"{'trial':>5s} {'hidden':>12s} {'lr':>9s} {'weight decay':>12s} {'batch':>5s} "
+                       f"{'val loss':>9s} {'epoch':>5s} {'s':>6s}")
+            best = min(trials, key=lambda t: t.val_loss)
+            for t in trials:
+                mark = " *" if t is best else ""
+                click.echo(f"{t.number:5d} {'x'.join(map(str, t.config.hidden)):>12s} {t.config.learning_rate:9.2e} "
+                           f"{t.config.weight_decay:12.2e} {t.config.batch_size:5d} {t.val_loss:9.5f} "
+                           f"{t.best_epoch:5d} {t.seconds:6.1f}{mark}")
+    else:
+        bar = tqdm(total=epochs, desc="fit", unit="epoch", file=sys.stderr, disable=quiet)
+
+        def progress(epoch, train, val):
+            bar.update(1)
+            bar.set_postfix(train=f"{train:.4f}", val=f"{val:.4f}", refresh=False)
+
+        result = fm.fit(a["features"], a["displacement"], config, seed=seed, object_spec=spec.to_dict(),
+                        object_ids=ids, progress=progress)
+        bar.close()
+    result.model.meta["dataset"] = str(data)
+    result.model.save(out_path)
+    if plot:
+        from .plots import plot_fit
+
+        plot_fit(result, plot, title=f"{spec.name}: {'x'.join(map(str, result.model.config.hidden))} "
+                                     f"{result.model.config.activation}, test split")
+    if as_json:
+        click.echo(json.dumps({"model": str(out_path), **result.test.to_dict(), "seconds": result.seconds,
+                               "best_epoch": result.best_epoch, "config": result.model.config.to_dict(),
+                               "baselines": {k: v.to_dict() for k, v in result.baselines.items()}}))
+        return
+    name = f"network {'x'.join(map(str, result.model.config.hidden))} {result.model.config.activation}"
+    click.echo(_metrics_table({name: result.test, **{f"reference: {k}": v for k, v in result.baselines.items()}}))
+    click.echo(f"test split of {len(a['features'])} samples (seed {seed}); best epoch {result.best_epoch}; "
+               f"{result.seconds:.1f} s; wrote {out_path}")
+
+
+@main.command()
+@click.argument("model_path", metavar="MODEL")
+@click.argument("data", type=click.Path())
+@click.option("--json", "as_json", is_flag=True)
+@click.option("--plot", type=click.Path(dir_okay=False), default=None, help="Predicted vs true PNG.")
+@click.option("--force", is_flag=True, help="Evaluate on a dataset of another object anyway.")
+def evaluate(model_path, data, as_json, plot, force):
+    """Score a forward model (name or file) on a dataset of its object."""
+    import json as _json
+
+    from . import model as fm
+
+    model = fm.load_model(model_path)
+    spec, a, ids = _load_training_data(data)
+    fm.check_training_data(a["features"], a["displacement"], ids, min_samples=10)
+    same = _json.dumps(model.object_spec, sort_keys=True) == spec.fingerprint()
+    if not same and not force:
+        what = (f"object {spec.name!r}" if spec.name != model.object_name
+                else f"a different spec of {spec.name!r}")
+        raise PokeplanError(f"model {model_path} was trained for {model.object_name!r}, the dataset holds {what} "
+                            "(--force evaluates anyway)")
+    metrics, base = fm.evaluate(model, a["features"], a["displacement"])
+    if plot:
+        from .plots import plot_predictions
+
+        plot_predictions(model.predict(a["features"]), a["displacement"], plot,
+                         title=f"{model.object_name} model on {data} ({metrics.n} samples)")
+    if as_json:
+        click.echo(json.dumps({"model": str(model_path), "dataset": str(data), **metrics.to_dict(),
+                               "baselines": {k: v.to_dict() for k, v in base.items()}}))
+        return
+    click.echo(_metrics_table({"model": metrics, **{f"reference: {k} (half/half)": v for k, v in base.items()}}))
+
+
 if __name__ == "__main__":  # pragma: no cover
     main()

@@ -87,3 +87,41 @@ def plot_exploration(spec: ObjectSpec, arrays: dict, path, contact_s: float | No
     ax2.set_ylabel("dy (m)")
     _save(fig, path)
     return s0, len(idx)
+
+
+def _prediction_panels(axes, pred, true):
+    labels = ("dx (m)", "dy (m)", "dγ (rad)")
+    for k, ax in enumerate(axes):
+        ax.scatter(true[:, k], pred[:, k], s=3, alpha=0.5)
+        lo = float(min(true[:, k].min(), pred[:, k].min()))
+        hi = float(max(true[:, k].max(), pred[:, k].max()))
+        ax.plot([lo, hi], [lo, hi], "k--", lw=0.8)
+        ax.set_xlabel(f"true {labels[k]}")
+        ax.set_ylabel(f"predicted {labels[k]}")
+        ax.set_aspect("equal")
+
+
+def plot_predictions(pred, true, path, title: str = ""):
+    """Predicted against true displacement, one panel each for x, y and gamma."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4.3))
+    _prediction_panels(axes, np.asarray(pred), np.asarray(true))
+    fig.suptitle(title)
+    _save(fig, path)
+
+
+def plot_fit(result, path, title: str = ""):
+    """Learning curves and test-split predictions of a :class:`pokeplan.model.FitResult`."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 4, figsize=(17, 4.3))
+    ax = axes[0]
+    ax.plot(result.train_loss, label="train")
+    ax.plot(result.val_loss, label="validation")
+    ax.axvline(result.best_epoch, color="k", ls=":", lw=0.8, label=f"best epoch {result.best_epoch}")
+    ax.set_yscale("log")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("SE(2) loss")
+    ax.legend(fontsize=8)
+    _prediction_panels(axes[1:], result.test_predictions, result.test_targets)
+    fig.suptitle(title)
+    _save(fig, path)

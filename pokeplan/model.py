@@ -1,0 +1,591 @@
+"""The forward model: push features -> SE(2) displacement (Kayser et al., III-B).
+
+Input: push features ``(N, 5)`` <x_p, y_p, alpha_p, beta_p, d_p> (object frame,
+meters and radians, see :mod:`pokeplan.objects`). ``alpha_p`` is an angle,
+so the network sees it as ``(cos alpha, sin alpha)``: 6 inputs, each min-max
+normalised to [-1, 1] with bounds taken from the training split and stored
+in the model file. Output: the displacement ``(N, 3)`` <dx, dy, dgamma> in the
+object frame before the push; the network predicts standardised targets and
+the model maps them back to meters and radians.
+
+Loss per sample (the SE(2) loss): ``sqrt(e_x^2 + e_y^2) + eta * |wrap(e_gamma)|``,
+averaged over the batch, eta = 0.5.
+
+Files: one ``.safetensors`` file holding the tensors and, in its header's
+metadata, a JSON document (format version, feature bounds, architecture,
+eta, the object spec, a hash of the training data, test metrics, package
+version). Nothing is unpickled.
+
+Inference: :meth:`ForwardModel.predict` runs in NumPy with normalisation
+folded into the first and last layers (cheap for the planner's small
+batches); :meth:`ForwardModel.predict_torch` runs the same weights in torch
+for large batches. They agree to 1e-6.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__, se2
+from .errors import PokeplanError
+
+__all__ = [
+    "FORMAT_VERSION", "ModelConfig", "Metrics", "ForwardModel", "FitResult", "ModelError",
+    "encode_features", "se2_errors", "evaluate", "fit", "search", "load_model", "split_indices",
+    "check_training_data", "MIN_SAMPLES",
+]
+
+FORMAT_VERSION = 1
+_META_KEY = "pokeplan_model"
+MIN_SAMPLES = 50
+ACTIVATIONS = ("relu", "tanh", "elu")
+
+
+class ModelError(PokeplanError):
+    """A model file that cannot be used, or data a model cannot be trained on."""
+
+
+# --- features and errors ---------------------------------------------------------------
+def encode_features(features) -> np.ndarray:
+    """Features (N, 5) -> network inputs (N, 6): x_p, y_p, cos a, sin a, beta_p, d_p."""
+    f = np.asarray(features, dtype=float)
+    if f.ndim != 2 or f.shape[1] != 5:
+        raise ModelError(f"push features must have shape (N, 5), got {f.shape}")
+    out = np.empty((len(f), 6))
+    out[:, :2] = f[:, :2]
+    out[:, 2] = np.cos(f[:, 2])
+    out[:, 3] = np.sin(f[:, 2])
+    out[:, 4:] = f[:, 3:]
+    return out
+
+
+def se2_errors(pred, true):
+    """Per-sample translation error (m) and absolute wrapped angle error (rad), each (N,)."""
+    pred, true = np.asarray(pred, float), np.asarray(true, float)
+    return (np.hypot(pred[:, 0] - true[:, 0], pred[:, 1] - true[:, 1]),
+            np.abs(se2.angle_difference(pred[:, 2], true[:, 2])))
+
+
+@dataclass(frozen=True)
+class Metrics:
+    """Mean errors over ``n`` samples: meters, radians, and translation + eta * angle."""
+
+    n: int
+    translation_error_m: float
+    angle_error_rad: float
+    se2_error: float
+
+    @classmethod
+    def of(cls, pred, true, eta: float) -> "Metrics":
+        t, a = se2_errors(pred, true)
+        return cls(len(t), float(t.mean()), float(a.mean()), float(t.mean() + eta * a.mean()))
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+# --- configuration -----------------------------------------------------------------------
+@dataclass(frozen=True)
+class ModelConfig:
+    """Architecture and training settings. Defaults: the paper's 1 x 100 ReLU MLP."""
+
+    hidden: tuple[int, ...] = (100,)
+    activation: str = "relu"
+    eta: float = 0.5
+    learning_rate: float = 1e-3
+    weight_decay: float = 0.0
+    batch_size: int = 64
+    max_epochs: int = 800
+    patience: int = 60  # epochs without validation improvement before stopping
+
+    def __post_init__(self):
+        if not self.hidden or any(int(h) <= 0 for h in self.hidden):
+            raise ModelError(f"hidden layer widths must be positive, got {self.hidden}")
+        if self.activation not in ACTIVATIONS:
+            raise ModelError(f"activation must be one of {', '.join(ACTIVATIONS)}, got {self.activation!r}")
+        if self.eta < 0 or self.learning_rate <= 0 or self.weight_decay < 0:
+            raise ModelError("eta and weight_decay must be non-negative, learning_rate positive")
+        if self.batch_size <= 0 or self.max_epochs <= 0 or self.patience <= 0:
+            raise ModelError("batch_size, max_epochs and patience must be positive")
+        object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["hidden"] = list(self.hidden)
+        return d
+
+
+# --- the model -------------------------------------------------------------------------------
+class ForwardModel:
+    """A trained forward model; immutable after construction.
+
+    Attributes:
+        weights: list of (W (out, in), b (out,)) float32 arrays of the raw network.
+        in_low, in_high: (6,) bounds of the encoded inputs (min-max normalisation).
+        out_mean, out_scale: (3,) target standardisation.
+        config: the ModelConfig it was trained with.
+        meta: the JSON metadata (object spec, data hash, metrics, ...).
+    """
+
+    def __init__(self, weights, in_low, in_high, out_mean, out_scale, config: ModelConfig, meta: dict):
+        self.weights = [(np.asarray(w, np.float32), np.asarray(b, np.float32)) for w, b in weights]
+        self.in_low = np.asarray(in_low, float)
+        self.in_high = np.asarray(in_high, float)
+        self.out_mean = np.asarray(out_mean, float)
+        self.out_scale = np.asarray(out_scale, float)
+        self.config = config
+        self.meta = dict(meta)
+        self._act = {"relu": _relu, "tanh": np.tanh, "elu": _elu}[config.activation]
+        self._folded = self._fold()
+        self._torch = None
+
+    # normalisation folded into the first and last layers: x -> W'x + b' on raw encodings
+    def _fold(self):
+        span = np.where(self.in_high - self.in_low > 1e-12, self.in_high - self.in_low, 1.0)
+        a = 2.0 / span
+        c = -2.0 * self.in_low / span - 1.0
+        layers = [(w.astype(float).T.copy(), b.astype(float)) for w, b in self.weights]  # (in, out)
+        w0, b0 = layers[0]
+        layers[0] = (w0 * a[:, None], b0 + c @ w0)
+        wl, bl = layers[-1]
+        layers[-1] = (wl * self.out_scale[None, :], bl * self.out_scale + self.out_mean)
+        return [(w.astype(np.float32), b.astype(np.float32)) for w, b in layers]
+
+    @property
+    def object_spec(self) -> dict:
+        return self.meta.get("object", {})
+
+    @property
+    def object_name(self) -> str:
+        return self.object_spec.get("name", "?")
+
+    @property
+    def eta(self) -> float:
+        return self.config.eta
+
+    def predict(self, features) -> np.ndarray:
+        """Features (N, 5) -> displacements (N, 3) in the object frame (NumPy path)."""
+        h = encode_features(features).astype(np.float32)
+        layers = self._folded
+        for w, b in layers[:-1]:
+            h = self._act(h @ w + b)
+        w, b = layers[-1]
+        return (h @ w + b).astype(float)
+
+    def predict_torch(self, features, device: str = "cpu") -> np.ndarray:
+        """The same as :meth:`predict`, run by torch (faster for batches of 10^4 and more)."""
+        import torch
+
+        net = self.torch_module(device)
+        x = torch.as_tensor(encode_features(features), dtype=torch.float32, device=device)
+        with torch.inference_mode():
+            return net(x).double().cpu().numpy()
+
+    def torch_module(self, device: str = "cpu"):
+        """A torch module mapping raw encoded inputs (N, 6) to displacements (N, 3)."""
+        if self._torch is None or self._torch[0] != device:
+            import torch
+
+            mods = []
+            for i, (w, b) in enumerate(self._folded):
+                lin = torch.nn.Linear(w.shape[0], w.shape[1])
+                with torch.no_grad():
+                    lin.weight.copy_(torch.from_numpy(w.T.copy()))
+                    lin.bias.copy_(torch.from_numpy(b))
+                mods.append(lin)
+                if i < len(self._folded) - 1:
+                    mods.append(_torch_activation(self.config.activation))
+            self._torch = (device, torch.nn.Sequential(*mods).to(device).eval())
+        return self._torch[1]
+
+    # --- files -----------------------------------------------------------------------------------
+    def save(self, path) -> Path:
+        """Write the model atomically (temporary file, then rename)."""
+        from safetensors.numpy import save as st_save
+
+        path = Path(path)
+        if path.is_dir():
+            raise ModelError(f"{path} is a directory; give a file name such as model.safetensors")
+        tensors = {}
+        for i, (w, b) in enumerate(self.weights):
+            tensors[f"layer{i}.weight"] = np.ascontiguousarray(w)
+            tensors[f"layer{i}.bias"] = np.ascontiguousarray(b)
+        tensors["in_low"] = self.in_low.astype(np.float64)
+        tensors["in_high"] = self.in_high.astype(np.float64)
+        tensors["out_mean"] = self.out_mean.astype(np.float64)
+        tensors["out_scale"] = self.out_scale.astype(np.float64)
+        meta = dict(self.meta, format_version=FORMAT_VERSION, config=self.config.to_dict(),
+                    layers=len(self.weights))
+        blob = st_save(tensors, metadata={_META_KEY: json.dumps(meta, sort_keys=True)})
+        tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+        try:
+            if not path.parent.exists():
+                path.parent.mkdir(parents=True, exist_ok=True)
+            with open(tmp, "wb") as fh:
+                fh.write(blob)
+            os.replace(tmp, path)
+        except OSError as exc:
+            tmp.unlink(missing_ok=True)
+            raise ModelError(f"cannot write model {path}: {exc.strerror}") from None
+        return path
+
+    @classmethod
+    def load(cls, path) -> "ForwardModel":
+        """Read a model file; a truncated, foreign or newer-format file is a ModelError."""
+        from safetensors import SafetensorError
+        from safetensors.numpy import load as st_load
+
+        path = Path(path)
+        if path.is_dir():
+            raise ModelError(f"{path} is a directory, not a model file")
+        if not path.is_file():
+            raise ModelError(f"model file {path} does not exist")
+        data = path.read_bytes()
+        try:
+            tensors = st_load(data)
+            header_len = int.from_bytes(data[:8], "little")
+            header = json.loads(data[8:8 + header_len])
+        except (SafetensorError, ValueError, UnicodeDecodeError, OSError) as exc:
+            raise ModelError(f"{path} is not a readable model file (truncated or not safetensors: {exc})") from None
+        raw = (header.get("__metadata__") or {}).get(_META_KEY)
+        if raw is None:
+            raise ModelError(f"{path} is a safetensors file but not a pokeplan model")
+        meta = json.loads(raw)
+        version = meta.get("format_version")
+        if not isinstance(version, int) or version > FORMAT_VERSION:
+            raise ModelError(f"{path} has model format {version}; this pokeplan reads up to {FORMAT_VERSION} "
+                             "(upgrade pokeplan)")
+        try:
+            config = ModelConfig(**{**meta["config"], "hidden": tuple(meta["config"]["hidden"])})
+            weights = [(tensors[f"layer{i}.weight"], tensors[f"layer{i}.bias"]) for i in range(meta["layers"])]
+            model = cls(weights, tensors["in_low"], tensors["in_high"], tensors["out_mean"], tensors["out_scale"],
+                        config, {k: v for k, v in meta.items() if k not in ("config", "layers", "format_version")})
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ModelError(f"{path}: model file is incomplete ({exc})") from None
+        return model
+
+
+def _relu(x):
+    return np.maximum(x, 0.0, out=x)
+
+
+def _elu(x):
+    return np.where(x > 0, x, np.expm1(np.minimum(x, 0.0)))
+
+
+def _torch_activation(name):
+    import torch
+
+    return {"relu": torch.nn.ReLU, "tanh": torch.nn.Tanh, "elu": torch.nn.ELU}[name]()
+
+
+# --- shipped models --------------------------------------------------------------------------------
+def default_models_dir() -> Path:
+    """Where the shipped models live.
+
+    ``$POKEPLAN_MODELS`` if set; else ``pokeplan/default_models`` of an
+    installed wheel (the repository's ``models/`` mapped into the package);
+    else ``models/`` beside the package in a source checkout.
+    """
+    env = os.environ.get("POKEPLAN_MODELS")
+    if env:
+        return Path(env)
+    here = Path(__file__).resolve().parent
+    for cand in (here / "default_models", here.parent / "models"):
+        if cand.is_dir():
+            return cand
+    return here.parent / "models"
+
+
+def load_model(name_or_path) -> ForwardModel:
+    """A model by shipped name (``"box_uniform"``) or by file path."""
+    if isinstance(name_or_path, ForwardModel):
+        return name_or_path
+    p = Path(str(name_or_path))
+    if p.suffix == ".safetensors" or p.exists() or os.sep in str(name_or_path):
+        return ForwardModel.load(p)
+    shipped = default_models_dir() / f"{name_or_path}.safetensors"
+    if not shipped.is_file():
+        names = sorted(f.stem for f in default_models_dir().glob("*.safetensors"))
+        raise ModelError(f"unknown model {str(name_or_path)!r}; shipped: {', '.join(names) or 'none'} "
+                         "(or give a .safetensors path)")
+    return ForwardModel.load(shipped)
+
+
+# --- training --------------------------------------------------------------------------------------
+def check_training_data(features, targets, object_ids=None, min_samples: int = MIN_SAMPLES) -> None:
+    """Raise ModelError for data a model cannot be trained (or scored) on."""
+    f, t = np.asarray(features, float), np.asarray(targets, float)
+    if f.ndim != 2 or f.shape[1] != 5 or t.shape != (len(f), 3):
+        raise ModelError(f"need features (N, 5) and targets (N, 3), got {f.shape} and {t.shape}")
+    if len(f) < min_samples:
+        raise ModelError(f"the dataset holds {len(f)} samples; this needs at least {min_samples}")
+    bad = ~np.all(np.isfinite(f), axis=1) | ~np.all(np.isfinite(t), axis=1)
+    if bad.any():
+        raise ModelError(f"the dataset has {int(bad.sum())} samples with NaN or infinite values "
+                         f"(first at row {int(np.flatnonzero(bad)[0])})")
+    if object_ids is not None and len(set(object_ids)) > 1:
+        raise ModelError(f"the dataset mixes objects ({', '.join(sorted(set(object_ids)))}); "
+                         "a forward model is for one object")
+
+
+def split_indices(n: int, seed: int, fractions=(0.7, 0.15, 0.15)):
+    """Shuffled train / validation / test index arrays for n samples."""
+    perm = np.random.default_rng(seed).permutation(n)
+    n_train = int(round(fractions[0] * n))
+    n_val = int(round(fractions[1] * n))
+    return perm[:n_train], perm[n_train:n_train + n_val], perm[n_train + n_val:]
+
+
+def data_hash(features, targets) -> str:
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(features, dtype=np.float64).tobytes())
+    h.update(np.ascontiguousarray(targets, dtype=np.float64).tobytes())
+    return h.hexdigest()
+
+
+def se2_loss_torch(pred, true, eta: float):
+    """The SE(2) loss averaged over the batch: sqrt(ex^2 + ey^2) + eta * |wrap(e_gamma)|."""
+    import torch
+
+    e = pred - true
+    trans = torch.sqrt(e[:, 0] ** 2 + e[:, 1] ** 2 + 1e-12)
+    ang = torch.remainder(e[:, 2] + math.pi, 2 * math.pi) - math.pi
+    return (trans + eta * ang.abs()).mean()
+
+
+@dataclass(frozen=True)
+class FitResult:
+    """A trained model with its learning curves and held-out metrics."""
+
+    model: ForwardModel
+    train_loss: list[float]
+    val_loss: list[float]
+    best_epoch: int
+    best_val_loss: float
+    test: Metrics | None
+    baselines: dict[str, Metrics]
+    seconds: float
+    test_predictions: np.ndarray = field(repr=False)
+    test_targets: np.ndarray = field(repr=False)
+
+
+def _train_network(x_tr, y_tr, x_va, y_va, out_mean, out_scale, config: ModelConfig, seed: int,
+                   progress: Callable[[int, float, float], None] | None):
+    """Adam on standardised data; returns weights of the best-validation epoch and the curves."""
+    import torch
+
+    torch.manual_seed(seed)
+    gen = torch.Generator().manual_seed(seed)
+    layers, width = [], x_tr.shape[1]
+    for h in config.hidden:
+        layers += [torch.nn.Linear(width, h), _torch_activation(config.activation)]
+        width = h
+    layers.append(torch.nn.Linear(width, 3))
+    net = torch.nn.Sequential(*layers)  # float32
+    opt = torch.optim.Adam(net.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
+    def t32(a):
+        return torch.as_tensor(np.asarray(a, dtype=np.float32))
+
+    xt, yt, xv, yv = t32(x_tr), t32(y_tr), t32(x_va), t32(y_va)
+    scale, mean = t32(out_scale), t32(out_mean)
+    best, best_epoch, best_state = math.inf, -1, None
+    train_curve, val_curve = [], []
+    n = len(xt)
+    for epoch in range(config.max_epochs):
+        net.train()
+        perm = torch.randperm(n, generator=gen)
+        total = 0.0
+        for i in range(0, n, config.batch_size):
+            idx = perm[i:i + config.batch_size]
+            pred = net(xt[idx]) * scale + mean
+            loss = se2_loss_torch(pred, yt[idx], config.eta)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            total += loss.item() * len(idx)
+        net.eval()
+        with torch.no_grad():
+            val = float(se2_loss_torch(net(xv) * scale + mean, yv, config.eta))
+        train_curve.append(total / n)
+        val_curve.append(val)
+        if val < best - 1e-9:
+            best, best_epoch = val, epoch
+            best_state = [p.detach().clone() for p in net.parameters()]
+        if progress is not None:
+            progress(epoch, total / n, val)
+        if epoch - best_epoch >= config.patience:
+            break
+    for p, b in zip(net.parameters(), best_state):
+        p.data.copy_(b)
+    lins = [m for m in net if isinstance(m, torch.nn.Linear)]
+    weights = [(m.weight.detach().numpy().astype(np.float32), m.bias.detach().numpy().astype(np.float32))
+               for m in lins]
+    return weights, train_curve, val_curve, best_epoch, best
+
+
+def fit(features, targets, config: ModelConfig | None = None, seed: int = 0, object_spec: dict | None = None,
+        object_ids=None, progress: Callable[[int, float, float], None] | None = None,
+        extra_meta: dict | None = None, score_test: bool = True) -> FitResult:
+    """Train a forward model on explored samples.
+
+    Args:
+        features: (N, 5) push features. targets: (N, 3) displacements.
+        config: architecture and training settings. seed: split and initialisation.
+        object_spec: the object's ``ObjectSpec.to_dict()``, stored in the model.
+        progress: called after every epoch with (epoch, train loss, validation loss).
+        score_test: compute the test metrics and reference predictors (the
+            search turns this off for its trials: they see only validation).
+    """
+    import torch
+
+    config = config or ModelConfig()
+    features, targets = np.asarray(features, float), np.asarray(targets, float)
+    check_training_data(features, targets, object_ids)
+    t0 = time.perf_counter()
+    tr, va, te = split_indices(len(features), seed)
+    x = encode_features(features)
+    lo, hi = x[tr].min(axis=0), x[tr].max(axis=0)
+    span = np.where(hi - lo > 1e-12, hi - lo, 1.0)
+    xn = 2.0 * (x - lo) / span - 1.0
+    mean, scale = targets[tr].mean(axis=0), targets[tr].std(axis=0)
+    scale = np.where(scale > 1e-12, scale, 1.0)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # a 100-unit MLP trains faster on one thread
+    try:
+        weights, tc, vc, best_epoch, best = _train_network(xn[tr], targets[tr], xn[va], targets[va], mean, scale,
+                                                           config, seed, progress)
+    finally:
+        torch.set_num_threads(threads)
+    meta = {
+        "object": object_spec or {},
+        "data_hash": data_hash(features, targets),
+        "num_samples": int(len(features)),
+        "split": {"seed": seed, "train": len(tr), "validation": len(va), "test": len(te)},
+        "pokeplan_version": __version__,
+        "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "best_epoch": best_epoch,
+        "best_validation_loss": best,
+        **(extra_meta or {}),
+    }
+    model = ForwardModel(weights, lo, hi, mean, scale, config, meta)
+    if not score_test:
+        return FitResult(model, tc, vc, best_epoch, best, None, {}, time.perf_counter() - t0, None, None)
+    pred = model.predict(features[te])
+    test = Metrics.of(pred, targets[te], config.eta)
+    base = baselines(features[tr], targets[tr], features[te], targets[te], config.eta)
+    model.meta["test_metrics"] = test.to_dict()
+    model.meta["baselines"] = {k: v.to_dict() for k, v in base.items()}
+    return FitResult(model, tc, vc, best_epoch, best, test, base, time.perf_counter() - t0, pred, targets[te])
+
+
+# --- reference predictors ------------------------------------------------------------------------------
+def baselines(f_train, y_train, f_test, y_test, eta: float, k: int = 10) -> dict[str, Metrics]:
+    """Mean displacement, linear least squares and k-nearest neighbours, scored on the test set."""
+    from scipy.spatial import cKDTree
+
+    x_tr, x_te = encode_features(f_train), encode_features(f_test)
+    lo, hi = x_tr.min(axis=0), x_tr.max(axis=0)
+    span = np.where(hi - lo > 1e-12, hi - lo, 1.0)
+    x_tr, x_te = (x_tr - lo) / span, (x_te - lo) / span
+    out = {}
+    mean = y_train.mean(axis=0)
+    mean[2] = math.atan2(np.sin(y_train[:, 2]).mean(), np.cos(y_train[:, 2]).mean())
+    out["mean"] = Metrics.of(np.tile(mean, (len(y_test), 1)), y_test, eta)
+    a_tr = np.column_stack([x_tr, np.ones(len(x_tr))])
+    coef, *_ = np.linalg.lstsq(a_tr, y_train, rcond=None)
+    out["linear"] = Metrics.of(np.column_stack([x_te, np.ones(len(x_te))]) @ coef, y_test, eta)
+    kk = min(k, len(x_tr))
+    _, idx = cKDTree(x_tr).query(x_te, k=kk)
+    idx = idx.reshape(len(x_te), kk)
+    nb = y_train[idx]
+    knn = nb.mean(axis=1)
+    knn[:, 2] = np.arctan2(np.sin(nb[..., 2]).mean(axis=1), np.cos(nb[..., 2]).mean(axis=1))
+    out["knn"] = Metrics.of(knn, y_test, eta)
+    return out
+
+
+def evaluate(model: ForwardModel, features, targets) -> tuple[Metrics, dict[str, Metrics]]:
+    """A model's metrics on a dataset, with the reference predictors fit on half of it
+    and scored on the other half (so the reference numbers need no training data)."""
+    features, targets = np.asarray(features, float), np.asarray(targets, float)
+    metrics = Metrics.of(model.predict(features), targets, model.eta)
+    tr, va, te = split_indices(len(features), 0, (0.5, 0.0, 0.5))
+    base = baselines(features[tr], targets[tr], features[te], targets[te], model.eta)
+    return metrics, base
+
+
+# --- hyperparameter search ----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Trial:
+    number: int
+    config: ModelConfig
+    val_loss: float
+    best_epoch: int
+    seconds: float
+
+
+def search(features, targets, n_trials: int, seed: int = 0, base: ModelConfig | None = None,
+           object_spec: dict | None = None, object_ids=None,
+           on_trial: Callable[[Trial], None] | None = None) -> tuple[FitResult, list[Trial]]:
+    """Hyperopt TPE over width, depth, learning rate, weight decay and batch size.
+
+    Trials are scored on the validation split only; the best configuration is
+    returned as a fitted model (its test metrics are the first look at the
+    test split). eta stays fixed: it defines the error being minimised, so
+    searching it would change the question rather than the answer.
+    """
+    from hyperopt import STATUS_OK, Trials, fmin, hp, tpe  # the objective receives values, not indices
+
+    if n_trials <= 0:
+        raise ModelError(f"--search needs a positive number of trials, got {n_trials}")
+    base = base or ModelConfig()
+    check_training_data(features, targets, object_ids)
+    space = {
+        "width": hp.choice("width", [32, 64, 100, 128, 256]),
+        "depth": hp.choice("depth", [1, 2, 3]),
+        "learning_rate": hp.loguniform("learning_rate", math.log(3e-4), math.log(1e-2)),
+        "weight_decay": hp.choice("weight_decay", [0.0, hp.loguniform("wd", math.log(1e-7), math.log(1e-3))]),
+        "batch_size": hp.choice("batch_size", [32, 64, 128, 256]),
+    }
+    trials_out: list[Trial] = []
+
+    def config_of(p):
+        return replace(base, hidden=(int(p["width"]),) * int(p["depth"]), learning_rate=float(p["learning_rate"]),
+                       weight_decay=float(p["weight_decay"]), batch_size=int(p["batch_size"]))
+
+    def objective(p):
+        cfg = config_of(p)
+        res = fit(features, targets, cfg, seed=seed, object_spec=object_spec, score_test=False)
+        t = Trial(len(trials_out), cfg, float(res.best_val_loss), res.best_epoch, res.seconds)
+        trials_out.append(t)
+        if on_trial is not None:
+            on_trial(t)
+        return {"loss": t.val_loss, "status": STATUS_OK}
+
+    ht = Trials()
+    fmin(objective, space, algo=tpe.suggest, max_evals=n_trials, trials=ht,
+         rstate=np.random.default_rng(seed), show_progressbar=False)
+    best = min(trials_out, key=lambda t: t.val_loss)
+    # refit the winner with test scoring (deterministic: the same model as its trial)
+    result = fit(features, targets, best.config, seed=seed, object_spec=object_spec)
+    result.model.meta["search"] = {
+        "trials": n_trials, "seed": seed, "best_trial": best.number,
+        "table": [{"trial": t.number, **_trial_row(t)} for t in trials_out],
+    }
+    return result, trials_out
+
+
+def _trial_row(t: Trial) -> dict:
+    return {"hidden": list(t.config.hidden), "learning_rate": t.config.learning_rate,
+            "weight_decay": t.config.weight_decay, "batch_size": t.config.batch_size,
+            "val_loss": t.val_loss, "best_epoch": t.best_epoch, "seconds": round(t.seconds, 2)}
