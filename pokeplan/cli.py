@@ -336,5 +336,82 @@ def evaluate(model_path, data, as_json, plot, force):
     click.echo(_metrics_table({"model": metrics, **{f"reference: {k} (half/half)": v for k, v in base.items()}}))
 
 
+# --- planning --------------------------------------------------------------------------
+def parse_pose(text: str, option: str):
+    """``x,y,theta`` in meters and radians; theta may end in ``deg``. Raises PokeplanError."""
+    import math
+
+    parts = [p.strip() for p in str(text).split(",")]
+    if len(parts) != 3:
+        raise PokeplanError(f"{option} needs x,y,theta (meters, radians or NNdeg), got {text!r}")
+    try:
+        x, y = float(parts[0]), float(parts[1])
+        t = parts[2]
+        theta = math.radians(float(t[:-3])) if t.lower().endswith("deg") else float(t)
+    except ValueError:
+        raise PokeplanError(f"{option} needs numbers x,y,theta (theta may end in deg), got {text!r}") from None
+    if not all(math.isfinite(v) for v in (x, y, theta)):
+        raise PokeplanError(f"{option} must be finite, got {text!r}")
+    return (x, y, theta)
+
+
+def _plan_table(plan) -> str:
+    import math
+
+    lines = [f"{plan.status}: {plan.num_pushes} pushes, tree of {plan.tree_size} nodes, "
+             f"{plan.planning_time_s:.3f} s (planner {plan.planner}, seed {plan.seed})"
+             + (f", {plan.goal_distance:.3f} from the goal region" if plan.status != "exact" else ""),
+             f"{'#':>3s} {'x (m)':>8s} {'y (m)':>8s} {'θ (deg)':>8s}   {'contact (object, m)':>19s} "
+             f"{'β (rad)':>8s} {'d (m)':>6s}   {'pre-push (world, m)':>19s}"]
+    for i, pose in enumerate(plan.poses):
+        row = f"{i:3d} {pose[0]:+8.3f} {pose[1]:+8.3f} {math.degrees(pose[2]):+8.1f}"
+        if i < plan.num_pushes:
+            c, pp = plan.contact_object[i], plan.prepush_world[i]
+            row += (f"   ({c[0]:+.3f}, {c[1]:+.3f})    {plan.controls[i, 1]:+8.3f} {plan.controls[i, 2]:6.3f}"
+                    f"   ({pp[0]:+.3f}, {pp[1]:+.3f})")
+        lines.append(row)
+    return "\n".join(lines)
+
+
+@main.command()
+@click.option("--goal", required=True, help="Goal pose x,y,theta (m, m, rad; or e.g. 90deg).")
+@click.option("--start", default="0,0,0", show_default=True, help="Start pose x,y,theta.")
+@click.option("--model", "model_name", default="box_uniform", show_default=True,
+              help="Shipped model name or a .safetensors file.")
+@click.option("--scene", type=click.Path(), default=None, help="Scene TOML [default: empty 1.0 x 0.8 m table].")
+@click.option("--planner", "planner_name", default="kayser", show_default=True,
+              help="kayser, or OMPL's rrt, sst, kpiece, est, pdst.")
+@click.option("--time-limit", default=10.0, show_default=True, type=float, help="Seconds.")
+@click.option("--max-iterations", default=None, type=int, help="Iteration budget (reproducible plans).")
+@click.option("--seed", default=0, show_default=True, type=int)
+@click.option("--k", "k", default=32, show_default=True, type=int, help="Candidate pushes per extension.")
+@click.option("--position-tolerance", default=0.02, show_default=True, type=float, help="Goal region (m).")
+@click.option("--orientation-tolerance", default=0.1, show_default=True, type=float, help="Goal region (rad).")
+@click.option("--json", "as_json", is_flag=True, help="Print the plan as JSON.")
+@click.option("--plot", type=click.Path(dir_okay=False), default=None, help="Draw the plan and tree (PNG).")
+def plan(goal, start, model_name, scene, planner_name, time_limit, max_iterations, seed, k, position_tolerance,
+         orientation_tolerance, as_json, plot):
+    """Plan a collision-free sequence of pushes from --start to --goal."""
+    from .planner import Planner
+    from .scene import load_scene
+
+    goal_pose = parse_pose(goal, "--goal")
+    start_pose = parse_pose(start, "--start")
+    sc = load_scene(scene)
+    planner = Planner(model_name, sc, planner=planner_name, k=k, max_iterations=max_iterations,
+                      position_tolerance=position_tolerance, orientation_tolerance=orientation_tolerance)
+    result = planner.plan(start_pose, goal_pose, time_limit=time_limit, seed=seed)
+    if plot:
+        from .plots import plot_plan
+
+        plot_plan(result, sc, planner.spec, plot)
+    if as_json:
+        click.echo(json.dumps(result.to_dict()))
+    else:
+        click.echo(_plan_table(result))
+    if result.status != "exact":
+        sys.exit(3)
+
+
 if __name__ == "__main__":  # pragma: no cover
     main()

@@ -358,7 +358,7 @@ def se2_loss_torch(pred, true, eta: float):
     import torch
 
     e = pred - true
-    trans = torch.sqrt(e[:, 0] ** 2 + e[:, 1] ** 2 + 1e-12)
+    trans = torch.sqrt(e[:, 0] ** 2 + e[:, 1] ** 2 + 1e-18)  # the epsilon keeps the gradient finite at 0
     ang = torch.remainder(e[:, 2] + math.pi, 2 * math.pi) - math.pi
     return (trans + eta * ang.abs()).mean()
 

@@ -125,3 +125,44 @@ def plot_fit(result, path, title: str = ""):
     _prediction_panels(axes[1:], result.test_predictions, result.test_targets)
     fig.suptitle(title)
     _save(fig, path)
+
+
+def plot_plan(plan, scene, spec: ObjectSpec, path, title: str = ""):
+    """Fig. 2 of Kayser et al.: obstacles, the explored tree (black), the object's footprint
+    along the plan, the goal (green) and the pushes as arrows."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(8, 6.5))
+    x0, x1, y0, y1 = scene.workspace
+    ax.plot([x0, x1, x1, x0, x0], [y0, y0, y1, y1, y0], color="0.4", lw=1)
+    for o in scene.obstacles:
+        fp = np.vstack([o.footprint, o.footprint[:1]])
+        ax.fill(fp[:, 0], fp[:, 1], color="0.55", zorder=2)
+    ts, tp = plan.tree_states, plan.tree_parents
+    if len(ts) > 1:
+        from matplotlib.collections import LineCollection
+
+        child = np.flatnonzero(tp >= 0)
+        segs = np.stack([ts[tp[child], :2], ts[child, :2]], axis=1)
+        ax.add_collection(LineCollection(segs, colors="k", linewidths=0.4, alpha=0.6, zorder=1))
+    g = spec.footprint_world(plan.goal)
+    ax.fill(*np.vstack([g, g[:1]]).T, color="tab:green", alpha=0.35, zorder=3, label="goal")
+    cmap = plt.get_cmap("autumn")
+    n = len(plan.poses)
+    for i, pose in enumerate(plan.poses):
+        fp = spec.footprint_world(pose)
+        ax.plot(*np.vstack([fp, fp[:1]]).T, color=cmap(i / max(n - 1, 1)), lw=1.2, zorder=4,
+                label="object along the plan" if i == 0 else None)
+    for i in range(plan.num_pushes):
+        p0, u, d = plan.prepush_world[i], plan.direction_world[i], plan.controls[i, 2] + 0.005
+        ax.annotate("", xy=p0 + u * d, xytext=p0, zorder=5,
+                    arrowprops=dict(arrowstyle="->", color="tab:blue", lw=1.3))
+    ax.plot(*plan.poses[:, :2].T, color="tab:red", lw=0.8, ls="--", zorder=4)
+    ax.set_xlim(x0 - 0.02, x1 + 0.02)
+    ax.set_ylim(y0 - 0.02, y1 + 0.02)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(title or f"{plan.planner}: {plan.status}, {plan.num_pushes} pushes, tree {plan.tree_size} nodes, "
+                          f"{plan.planning_time_s:.2f} s")
+    ax.legend(loc="upper right", fontsize=8)
+    _save(fig, path)

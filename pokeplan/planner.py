@@ -1,0 +1,536 @@
+"""Planning pushes with OMPL and a learned forward model (Kayser et al., III-C).
+
+State space: OMPL ``SE2StateSpace`` bounded by the scene's workspace (world
+frame, meters, radians). Control space: ``RealVectorControlSpace`` of the push
+``(s, beta, d)`` within the exploration bounds; one control is one push, and
+the forward model maps (state, control) to the next state:
+``next = compose(pose, model.predict(features(control)))``.
+
+Planners:
+    kayser   the paper's RRT variant (:class:`KayserPlanner`, an ``ob.Planner``
+             subclass): goal-biased target, nearest node under an SE(2)
+             distance, k candidate pushes scored in one batched model call,
+             preferring contacts near the node's incoming contact.
+    rrt, sst, kpiece, est, pdst
+             OMPL's own control planners with a Python state propagator that
+             calls the model once per control.
+
+All OMPL-specific code lives in this module; :meth:`Planner.plan` returns a
+:class:`Plan` of NumPy arrays.
+"""
+
+from __future__ import annotations
+
+import gc
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import se2
+from .collision import CollisionChecker
+from .errors import MissingDependency, PokeplanError
+from .model import ForwardModel, load_model
+from .objects import ObjectSpec, PushBounds
+from .scene import Scene
+
+__all__ = ["GoalRegion", "PlannerOptions", "Plan", "Planner", "PlanningError", "STOCK_PLANNERS", "PLANNERS"]
+
+STOCK_PLANNERS = ("rrt", "sst", "kpiece", "est", "pdst")
+PLANNERS = ("kayser", *STOCK_PLANNERS)
+
+
+class PlanningError(PokeplanError):
+    """A planning query that cannot be posed (bad start, goal, options)."""
+
+
+def _ompl():
+    try:
+        from ompl import base as ob
+        from ompl import control as oc
+        from ompl import util as ou
+    except ImportError:  # pragma: no cover
+        raise MissingDependency("planning needs the 'ompl' package (pip install ompl)") from None
+    return ob, oc, ou
+
+
+# --- goal ---------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class GoalRegion:
+    """Poses within ``position_tolerance`` (m) and ``orientation_tolerance`` (rad) of ``pose``."""
+
+    pose: tuple[float, float, float]
+    position_tolerance: float = 0.02
+    orientation_tolerance: float = 0.1
+
+    def __post_init__(self):
+        if self.position_tolerance <= 0 or self.orientation_tolerance <= 0:
+            raise PlanningError("goal tolerances must be positive")
+
+    def errors(self, poses):
+        """Position (m) and orientation (rad) errors of poses (N, 3)."""
+        p = np.atleast_2d(poses)
+        g = np.asarray(self.pose, float)
+        return np.hypot(p[:, 0] - g[0], p[:, 1] - g[1]), np.abs(se2.angle_difference(p[:, 2], g[2]))
+
+    def contains(self, poses):
+        dp, da = self.errors(poses)
+        return (dp <= self.position_tolerance) & (da <= self.orientation_tolerance)
+
+    def distance(self, poses, orientation_weight: float):
+        """How far outside the region: excess position + weight * excess angle (0 inside)."""
+        dp, da = self.errors(poses)
+        return (np.maximum(dp - self.position_tolerance, 0.0)
+                + orientation_weight * np.maximum(da - self.orientation_tolerance, 0.0))
+
+
+# --- options and result ----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class PlannerOptions:
+    """Planner settings (meters, radians).
+
+    k: candidate pushes scored per extension. goal_bias: probability that the
+    target is the goal. orientation_weight: meters per radian in the SE(2)
+    distance used for nearest neighbours and scoring. contact_weight: score
+    penalty per meter of contact-point change along the perimeter (the paper
+    prefers short arm movements). max_iterations / max_nodes: budgets that
+    make a plan reproducible regardless of machine speed.
+    """
+
+    k: int = 32
+    goal_bias: float = 0.2
+    orientation_weight: float = 0.1
+    contact_weight: float = 0.05
+    position_tolerance: float = 0.02
+    orientation_tolerance: float = 0.1
+    max_iterations: int | None = None
+    max_nodes: int | None = None
+    bounds: PushBounds = field(default_factory=PushBounds)
+    pusher_radius: float = 0.01
+    clearance: float = 0.005
+
+    def __post_init__(self):
+        if self.k <= 0:
+            raise PlanningError(f"k must be positive, got {self.k}")
+        if not 0 <= self.goal_bias <= 1:
+            raise PlanningError(f"goal_bias must be in [0, 1], got {self.goal_bias}")
+        for name in ("max_iterations", "max_nodes"):
+            v = getattr(self, name)
+            if v is not None and v <= 0:
+                raise PlanningError(f"{name} must be positive, got {v}")
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A push plan: K pushes between K + 1 poses (world frame, meters, radians).
+
+    Arrays: ``poses`` (K+1, 3); ``controls`` (K, 3) (s, beta, d);
+    ``contact_object`` (K, 2) object frame; ``contact_world``,
+    ``direction_world`` (unit), ``prepush_world`` (K, 2). ``tree_states``
+    (T, 3) and ``tree_parents`` (T,) describe the explored tree (parent -1
+    for the root). ``status`` is "exact", "approximate" or "failed";
+    ``goal_distance`` the final pose's distance outside the goal region.
+    """
+
+    status: str
+    start: np.ndarray
+    goal: np.ndarray
+    poses: np.ndarray
+    controls: np.ndarray
+    contact_object: np.ndarray
+    contact_world: np.ndarray
+    direction_world: np.ndarray
+    prepush_world: np.ndarray
+    planning_time_s: float
+    tree_size: int
+    seed: int
+    planner: str
+    goal_distance: float
+    tree_states: np.ndarray = field(repr=False)
+    tree_parents: np.ndarray = field(repr=False)
+
+    @property
+    def num_pushes(self) -> int:
+        return len(self.controls)
+
+    @property
+    def success(self) -> bool:
+        return self.status == "exact"
+
+    def to_dict(self) -> dict:
+        pushes = [{
+            "contact_object": self.contact_object[i].tolist(),
+            "contact_world": self.contact_world[i].tolist(),
+            "direction_world": self.direction_world[i].tolist(),
+            "beta": float(self.controls[i, 1]),
+            "distance": float(self.controls[i, 2]),
+            "s": float(self.controls[i, 0]),
+            "prepush_world": self.prepush_world[i].tolist(),
+        } for i in range(self.num_pushes)]
+        return {
+            "status": self.status, "planning_time_s": self.planning_time_s, "seed": self.seed,
+            "planner": self.planner, "start": self.start.tolist(), "goal": self.goal.tolist(),
+            "poses": self.poses.tolist(), "pushes": pushes, "tree_size": self.tree_size,
+            "goal_distance": self.goal_distance,
+        }
+
+
+# --- the planning problem ------------------------------------------------------------------------------
+class _Problem:
+    """The model, object, collision checker and goal of one query; NumPy only."""
+
+    def __init__(self, model: ForwardModel, spec: ObjectSpec, checker: CollisionChecker, start, goal: GoalRegion,
+                 options: PlannerOptions):
+        self.model, self.spec, self.checker, self.goal, self.options = model, spec, checker, goal, options
+        self.start = np.asarray(start, float)
+        self.perimeter = spec.contour.perimeter
+
+    def successors(self, pose, controls):
+        """Predicted next poses (N, 3) for controls (N, 3) applied at pose (3,)."""
+        disp = self.model.predict(self.spec.features(controls))
+        return se2.compose(pose, disp)
+
+    def build_plan(self, poses, controls, status, elapsed, tree_states, tree_parents, seed, name) -> Plan:
+        poses = np.asarray(poses, float).reshape(-1, 3)
+        controls = np.asarray(controls, float).reshape(-1, 3)
+        k = len(controls)
+        cw = np.zeros((k, 2))
+        dw = np.zeros((k, 2))
+        pw = np.zeros((k, 2))
+        co = self.spec.features(controls)[:, :2] if k else np.zeros((0, 2))
+        for i in range(k):
+            st = self.spec.stroke(poses[i], controls[i:i + 1], self.options.pusher_radius, self.options.clearance)
+            cw[i], dw[i], pw[i] = st.contact[0], st.direction[0], st.prepush[0]
+        gd = float(self.goal.distance(poses[-1:], self.options.orientation_weight)[0])
+        return Plan(status, poses[0].copy(), np.asarray(self.goal.pose, float), poses, controls, co, cw, dw, pw,
+                    float(elapsed), int(len(tree_states)), int(seed), name, gd,
+                    np.asarray(tree_states, float), np.asarray(tree_parents, int))
+
+
+def _make_kayser_class(ob, oc):
+    """The Kayser planner class (built lazily so ``import pokeplan`` does not load OMPL)."""
+
+    class KayserPlanner(ob.Planner):
+        """Kayser et al.'s RRT variant with k model-scored candidate pushes per extension.
+
+        The tree lives in this planner's own arrays (states, parents, controls);
+        :meth:`getPlannerData` exports it, and the solution goes to the problem
+        definition as an ``oc.PathControl``.
+        """
+
+        def __init__(self, si, problem: _Problem, rng: np.random.Generator):
+            super().__init__(si, "Kayser")
+            self.si = si
+            self.problem = problem
+            self.rng = rng
+            self.states = np.zeros((0, 3))
+            self.parents = np.zeros(0, dtype=int)
+            self.controls = np.zeros((0, 3))
+            self.n = 0
+            self.iterations = 0
+
+        def clear(self):
+            super().clear()
+            self.n = 0
+
+        def _grow(self, cap):
+            if cap > len(self.states):
+                new = max(cap, 2 * len(self.states), 256)
+                self.states = np.resize(self.states, (new, 3))
+                self.parents = np.resize(self.parents, new)
+                self.controls = np.resize(self.controls, (new, 3))
+
+        def _add(self, pose, parent, control):
+            self._grow(self.n + 1)
+            self.states[self.n] = pose
+            self.parents[self.n] = parent
+            self.controls[self.n] = control
+            self.n += 1
+            return self.n - 1
+
+        def solve(self, ptc):
+            pr = self.problem
+            o = pr.options
+            pdef = self.getProblemDefinition()
+            # the start comes from the problem, not pdef.getStartState(): the bindings hand
+            # that pointer to Python as owned, and freeing it twice crashes
+            self._add(pr.start, -1, [np.nan, 0.0, 0.0])
+            x0, x1, y0, y1 = pr.checker.scene.workspace
+            goal = np.asarray(pr.goal.pose, float)
+            w = o.orientation_weight
+            low, high = o.bounds.low, o.bounds.high
+            found = -1
+            if pr.goal.contains(self.states[:1])[0]:
+                found = 0
+            while found < 0 and not ptc():
+                if o.max_iterations is not None and self.iterations >= o.max_iterations:
+                    break
+                if o.max_nodes is not None and self.n >= o.max_nodes:
+                    break
+                self.iterations += 1
+                if self.rng.random() < o.goal_bias:
+                    target = goal
+                else:
+                    target = np.array([self.rng.uniform(x0, x1), self.rng.uniform(y0, y1),
+                                       self.rng.uniform(-math.pi, math.pi)])
+                tree = self.states[:self.n]
+                d = np.hypot(tree[:, 0] - target[0], tree[:, 1] - target[1]) \
+                    + w * np.abs(se2.angle_difference(tree[:, 2], target[2]))
+                node = int(np.argmin(d))
+                pose = tree[node]
+                cand = low + (high - low) * self.rng.random((o.k, 3))
+                cand[:, 0] = np.minimum(cand[:, 0], np.nextafter(1.0, 0.0))
+                nxt = pr.successors(pose, cand)
+                score = se2.distance(nxt, target, w)
+                s_in = self.controls[node, 0]
+                if o.contact_weight > 0 and not math.isnan(s_in):
+                    ds = np.abs(cand[:, 0] - s_in)
+                    score = score + o.contact_weight * np.minimum(ds, 1.0 - ds) * pr.perimeter
+                for i in np.argsort(score, kind="stable"):
+                    if pr.checker.push_valid(pose, cand[i], nxt[i]):
+                        idx = self._add(nxt[i], node, cand[i])
+                        if pr.goal.contains(nxt[i:i + 1])[0]:
+                            found = idx
+                        break
+            exact = found >= 0
+            if not exact:
+                found = int(np.argmin(pr.goal.distance(self.states[:self.n], w)))
+            chain = []
+            i = found
+            while i >= 0:
+                chain.append(i)
+                i = int(self.parents[i])
+            self.solution = chain[::-1]
+            path = oc.PathControl(self.si)
+            for j, idx in enumerate(self.solution):
+                st = self.si.allocState()
+                st.setX(float(self.states[idx, 0]))
+                st.setY(float(self.states[idx, 1]))
+                st.setYaw(float(self.states[idx, 2]))
+                if j == 0:
+                    path.append(st)
+                else:
+                    c = self.si.allocControl()
+                    for k in range(3):
+                        c[k] = float(self.controls[idx, k])
+                    path.append(st, c, 1.0)
+            gd = float(pr.goal.distance(self.states[found:found + 1], w)[0])
+            self.path = path  # the problem definition points at it: keep it alive as long as the planner
+            pdef.addSolutionPath(path, not exact, gd, self.getName())
+            return ob.PlannerStatus(True, not exact)
+
+        def getPlannerData(self, data):
+            """Fill ``data`` with the tree (call it directly on the planner)."""
+            ids = []
+            for i in range(self.n):
+                st = self.si.allocState()
+                st.setX(float(self.states[i, 0]))
+                st.setY(float(self.states[i, 1]))
+                st.setYaw(float(self.states[i, 2]))
+                v = ob.PlannerDataVertex(st)
+                ids.append(data.addStartVertex(v) if i == 0 else data.addVertex(v))
+            for i in range(1, self.n):
+                data.addEdge(ids[int(self.parents[i])], ids[i])
+
+    return KayserPlanner
+
+
+# --- the public planner ------------------------------------------------------------------------------------
+class Planner:
+    """Plans push sequences for one object model in one scene.
+
+    Args:
+        model: a ForwardModel, or a shipped name / file path.
+        scene: the workspace and obstacles (default: the empty default table).
+        planner: "kayser" (default) or one of OMPL's "rrt", "sst", "kpiece", "est", "pdst".
+        **options: fields of :class:`PlannerOptions`.
+
+    The instance holds no OMPL state between calls, so use one instance per thread.
+    """
+
+    def __init__(self, model, scene: Scene | None = None, planner: str = "kayser", **options):
+        if planner not in PLANNERS:
+            raise PlanningError(f"unknown planner {planner!r}; choose one of {', '.join(PLANNERS)}")
+        self.model = load_model(model)
+        if not self.model.object_spec:
+            raise PlanningError("the model does not say which object it was trained for")
+        self.spec = ObjectSpec.from_dict(self.model.object_spec)
+        self.scene = scene or Scene()
+        self.planner_name = planner
+        try:
+            self.options = PlannerOptions(**options)
+        except TypeError as exc:
+            raise PlanningError(f"bad planner option: {exc}") from None
+        self.checker = CollisionChecker(self.scene, self.spec, self.options.pusher_radius, self.options.clearance)
+
+    def check_pose(self, pose, what: str):
+        """Raise PlanningError if the object cannot be at ``pose``; ``what`` names it (start, goal)."""
+        pose = np.asarray(pose, dtype=float)
+        if pose.shape != (3,) or not np.all(np.isfinite(pose)):
+            raise PlanningError(f"{what} must be a finite pose (x, y, theta)")
+        why = self.checker.why_invalid(pose)
+        if why:
+            raise PlanningError(f"the {what} pose ({pose[0]:+.3f}, {pose[1]:+.3f}, {pose[2]:+.3f}) is invalid: {why}")
+
+    def plan(self, start, goal, time_limit: float = 5.0, seed: int = 0) -> Plan:
+        """Plan from ``start`` to ``goal`` (poses (3,), world frame).
+
+        Stops at the first exact solution, at ``time_limit`` seconds, or at the
+        options' iteration or node budget. Never raises for an unreachable
+        goal: the result's status says "approximate" or "failed".
+        """
+        if not (time_limit > 0 and math.isfinite(time_limit)):
+            raise PlanningError(f"the time limit must be positive, got {time_limit}")
+        start = np.asarray(start, float)
+        goal = np.asarray(goal, float)
+        self.check_pose(start, "start")
+        self.check_pose(goal, "goal")
+        region = GoalRegion(tuple(goal), self.options.position_tolerance, self.options.orientation_tolerance)
+        problem = _Problem(self.model, self.spec, self.checker, start, region, self.options)
+        ob, oc, ou = _ompl()
+        t0 = time.perf_counter()
+        level = ou.getLogLevel()
+        ou.setLogLevel(ou.LogLevel.LOG_WARN)  # OMPL's Info lines are noise for a library user
+        try:
+            return self._solve(ob, oc, ou, problem, start, time_limit, seed, t0)
+        finally:
+            ou.setLogLevel(level)
+            gc.collect()  # release OMPL objects now, not at interpreter exit
+
+    def _solve(self, ob, oc, ou, problem, start, time_limit, seed, t0) -> Plan:
+        ou.RNG.setSeed(int(seed) & 0x7FFFFFFF or 1)
+        space = ob.SE2StateSpace()
+        x0, x1, y0, y1 = self.scene.workspace
+        b = ob.RealVectorBounds(2)
+        b.setLow(0, x0)
+        b.setHigh(0, x1)
+        b.setLow(1, y0)
+        b.setHigh(1, y1)
+        space.setBounds(b)
+        cspace = oc.RealVectorControlSpace(space, 3)
+        cb = ob.RealVectorBounds(3)
+        for i, (lo, hi) in enumerate(zip(self.options.bounds.low, self.options.bounds.high)):
+            cb.setLow(i, float(lo))
+            cb.setHigh(i, float(hi))
+        cspace.setBounds(cb)
+        si = oc.SpaceInformation(space, cspace)
+        checker = self.checker
+
+        def valid(state):
+            x, y, yaw = state.getX(), state.getY(), state.getYaw()
+            return math.isfinite(x) and checker.pose_valid((x, y, yaw))
+
+        si.setStateValidityChecker(valid)
+        w = self.options.orientation_weight
+
+        def propagate(state, control, duration, result):
+            pose = np.array([state.getX(), state.getY(), state.getYaw()])
+            u = np.array([min(control[0], np.nextafter(1.0, 0.0)), control[1], control[2]])
+            nxt = problem.successors(pose, u[None])[0]
+            if not checker.push_valid(pose, u, nxt):
+                nxt[0] = math.nan  # the validity checker rejects it
+            result.setX(float(nxt[0]))
+            result.setY(float(nxt[1]))
+            result.setYaw(float(nxt[2]))
+
+        si.setStatePropagator(propagate)
+        si.setPropagationStepSize(1.0)
+        si.setMinMaxControlDuration(1, 1)
+        si.setup()
+
+        class OmplGoal(ob.GoalRegion):
+            def __init__(self, si_):
+                super().__init__(si_)
+                self.setThreshold(1e-9)
+
+            def distanceGoal(self, state):
+                return float(problem.goal.distance(
+                    np.array([[state.getX(), state.getY(), state.getYaw()]]), w)[0])
+
+        pdef = ob.ProblemDefinition(si)
+        s = si.allocState()
+        s.setX(float(start[0]))
+        s.setY(float(start[1]))
+        s.setYaw(float(start[2]))
+        pdef.addStartState(s)
+        goal = OmplGoal(si)
+        pdef.setGoal(goal)
+        rng = np.random.default_rng(seed)
+        if self.planner_name == "kayser":
+            planner = _make_kayser_class(ob, oc)(si, problem, rng)
+        else:
+            planner = {"rrt": oc.RRT, "sst": oc.SST, "kpiece": oc.KPIECE1, "est": oc.EST,
+                       "pdst": oc.PDST}[self.planner_name](si)
+        planner.setProblemDefinition(pdef)
+        planner.setup()
+        iters = self.options.max_iterations
+        deadline = time.perf_counter() + time_limit
+
+        if self.planner_name == "kayser":
+            status = planner.solve(lambda: time.perf_counter() > deadline)
+        else:
+            count = [0]
+
+            def stop():
+                count[0] += 1
+                return time.perf_counter() > deadline or (iters is not None and count[0] > iters)
+
+            ptc = ob.PlannerTerminationCondition(stop)
+            status = planner.solve(ptc)
+            del ptc
+        elapsed = time.perf_counter() - t0
+        if self.planner_name == "kayser":
+            states = planner.states[:planner.n].copy()
+            parents = planner.parents[:planner.n].copy()
+            idx = planner.solution
+            poses = states[idx]
+            controls = planner.controls[idx[1:]] if len(idx) > 1 else np.zeros((0, 3))
+        else:
+            states, parents = self._stock_tree(ob, planner, si)
+            poses, controls = self._stock_path(pdef, start)
+        if pdef.hasExactSolution():
+            label = "exact"
+        elif len(poses) > 1:
+            label = "approximate"
+        else:
+            label = "failed"
+        del status
+        plan = problem.build_plan(poses, controls, label, elapsed, states, parents, seed, self.planner_name)
+        # free OMPL objects in dependency order. The problem definition points at the
+        # Python-owned solution path of the Kayser planner: drop that link first.
+        pdef.clearSolutionPaths()
+        del s
+        del pdef
+        del goal
+        del planner
+        del si
+        del cspace
+        del space
+        return plan
+
+    @staticmethod
+    def _stock_path(pdef, start):
+        if not pdef.hasSolution():
+            return np.asarray(start, float)[None], np.zeros((0, 3))
+        path = pdef.getSolutionPath()
+        n = path.getStateCount()
+        poses = np.array([[path.getState(i).getX(), path.getState(i).getY(), path.getState(i).getYaw()]
+                          for i in range(n)])
+        controls = np.array([[path.getControl(i)[k] for k in range(3)] for i in range(path.getControlCount())])
+        return poses, controls.reshape(-1, 3)
+
+    @staticmethod
+    def _stock_tree(ob, planner, si):
+        data = ob.PlannerData(si)
+        planner.getPlannerData(data)
+        n = data.numVertices()
+        states = np.zeros((n, 3))
+        parents = np.full(n, -1, dtype=int)
+        for i in range(n):
+            st = data.getVertex(i).getState()
+            states[i] = (st.getX(), st.getY(), st.getYaw())
+        for i in range(n):
+            for j in data.getEdges(i):
+                parents[int(j)] = i
+        return states, parents
