@@ -81,6 +81,15 @@ class CollisionChecker:
             self._manager = fcl.DynamicAABBTreeCollisionManager()
             self._manager.registerObjects(self._obstacles)
             self._manager.setup()
+        # a vectorised 2-D broad phase: a body whose bounding circle clears every
+        # obstacle footprint needs no FCL query
+        fps = [o.footprint for o in scene.obstacles]
+        self._edge_a = np.concatenate(fps) if fps else np.zeros((0, 2))  # (E, 2) edge starts, CCW
+        self._edge_ab = (np.concatenate([np.roll(f, -1, axis=0) - f for f in fps]) if fps
+                         else np.zeros((0, 2)))
+        self._edge_len2 = np.sum(self._edge_ab ** 2, axis=1)
+        self._edge_starts = np.cumsum([0] + [len(f) for f in fps[:-1]]).astype(np.intp)
+        self._object_radius = spec.contour.radius
         h = max(spec.height, 1e-3)
         self._object = fcl.CollisionObject(_prism(fcl, spec.contour.vertices, h), fcl.Transform())
         self._pusher = fcl.CollisionObject(fcl.Cylinder(pusher_radius, 0.05), fcl.Transform())
@@ -101,20 +110,37 @@ class CollisionChecker:
         return fcl.Transform()
 
     # --- single bodies --------------------------------------------------------------------
-    def _hits(self, body) -> str | None:
-        """Name of an obstacle ``body`` collides with, or None."""
+    def clearance_of(self, points) -> np.ndarray:
+        """Distance (m) from points (N, 2) to the nearest obstacle edge; 0 for points inside one.
+
+        Only a lower bound matters here: a body whose bounding circle around the
+        point has a smaller radius is certainly free.
+        """
+        p = np.atleast_2d(np.asarray(points, float))
+        if not len(self._edge_a):
+            return np.full(len(p), np.inf)
+        rel = p[:, None, :] - self._edge_a[None]  # (N, E, 2)
+        ab = self._edge_ab
+        t = np.clip((rel[..., 0] * ab[:, 0] + rel[..., 1] * ab[:, 1]) / self._edge_len2, 0.0, 1.0)
+        dx = rel[..., 0] - t * ab[:, 0]
+        dy = rel[..., 1] - t * ab[:, 1]
+        d = np.sqrt(np.min(dx * dx + dy * dy, axis=1))
+        cross = ab[:, 0] * rel[..., 1] - ab[:, 1] * rel[..., 0]  # >= 0 on the inner side of a CCW edge
+        inside = np.any(np.minimum.reduceat(cross, self._edge_starts, axis=1) >= 0, axis=1)
+        return np.where(inside, 0.0, d)
+
+    def _collides(self, body) -> bool:
+        """True if ``body`` touches any obstacle (broad phase when there are many)."""
         fcl = self._fcl
         if self._manager is not None:
-            data = fcl.CollisionData(request=fcl.CollisionRequest(num_max_contacts=1, enable_contact=True))
+            data = fcl.CollisionData(request=self._req)
             self._manager.collide(body, data, fcl.defaultCollisionCallback)
-            if not data.result.is_collision:
-                return None
-            for c in data.result.contacts:
-                for geo in (c.o1, c.o2):
-                    for ob, o in zip(self._obstacles, self.scene.obstacles):
-                        if ob.getCollisionGeometry() is geo:
-                            return o.name
-            return "an obstacle"
+            return bool(data.result.is_collision)
+        return any(fcl.collide(body, ob, self._req, fcl.CollisionResult()) for ob in self._obstacles)
+
+    def _hit_name(self, body) -> str | None:
+        """Name of the first obstacle ``body`` touches, or None (for messages)."""
+        fcl = self._fcl
         for ob, o in zip(self._obstacles, self.scene.obstacles):
             if fcl.collide(body, ob, self._req, fcl.CollisionResult()):
                 return o.name
@@ -125,32 +151,40 @@ class CollisionChecker:
         pts = se2.transform_points(np.atleast_2d(poses), self._vertices)  # (N, M, 2)
         return np.all(self.scene.contains(pts), axis=-1)
 
+    def _place_object(self, pose):
+        self._object.setTransform(_transform(self._fcl, pose[0], pose[1], pose[2]))
+        return self._object
+
     def pose_obstacle(self, pose) -> str | None:
         """The obstacle the object at ``pose`` (3,) overlaps, or None."""
-        if not self._obstacles:
-            return None
-        self._object.setTransform(_transform(self._fcl, pose[0], pose[1], pose[2]))
-        return self._hits(self._object)
+        return self._hit_name(self._place_object(pose)) if self._obstacles else None
+
+    def pose_free(self, pose) -> bool:
+        """True if the object at ``pose`` touches no obstacle."""
+        if not self._obstacles or self.clearance_of(np.asarray(pose)[:2])[0] > self._object_radius:
+            return True
+        return not self._collides(self._place_object(pose))
 
     def pose_valid(self, pose) -> bool:
         """True if the object at ``pose`` is inside the workspace and touches no obstacle."""
-        return bool(self.in_workspace(pose)[0]) and self.pose_obstacle(pose) is None
+        return bool(self.in_workspace(pose)[0]) and self.pose_free(pose)
 
     def poses_valid(self, poses) -> np.ndarray:
         """pose_valid over poses (N, 3) -> (N,) bool."""
         poses = np.atleast_2d(poses)
         ok = self.in_workspace(poses)
         if self._obstacles:
-            for i in np.flatnonzero(ok):
-                ok[i] = self.pose_obstacle(poses[i]) is None
+            near = ok & (self.clearance_of(poses[:, :2]) <= self._object_radius)
+            for i in np.flatnonzero(near):
+                ok[i] = not self._collides(self._place_object(poses[i]))
         return ok
 
-    def pusher_obstacle(self, point) -> str | None:
-        """The obstacle a pusher centred at ``point`` (x, y) overlaps, or None."""
-        if not self._obstacles:
-            return None
+    def pusher_free(self, point) -> bool:
+        """True if a pusher centred at ``point`` (x, y) touches no obstacle."""
+        if not self._obstacles or self.clearance_of(point)[0] > self.pusher_radius:
+            return True
         self._pusher.setTransform(_transform(self._fcl, point[0], point[1], 0.0, 0.025))
-        return self._hits(self._pusher)
+        return not self._collides(self._pusher)
 
     def sweep_valid(self, start, end) -> bool:
         """True if the pusher swept from ``start`` to ``end`` (x, y) touches no obstacle
@@ -160,16 +194,16 @@ class CollisionChecker:
             return False
         if not self._obstacles:
             return True
-        if self.pusher_obstacle(start) or self.pusher_obstacle(end):
+        if not (self.pusher_free(start) and self.pusher_free(end)):
             return False
         v = end - start
         length = float(np.hypot(*v))
-        if length < 1e-9:
+        if length < 1e-9 or self.clearance_of((start + end) / 2)[0] > length / 2 + self.pusher_radius:
             return True
         fcl = self._fcl
         box = fcl.CollisionObject(fcl.Box(length, 2 * self.pusher_radius, 0.05),
                                   _transform(fcl, *(start + end) / 2, math.atan2(v[1], v[0]), 0.025))
-        return self._hits(box) is None
+        return not self._collides(box)
 
     # --- pushes ----------------------------------------------------------------------------------
     def interpolate(self, start, end) -> np.ndarray:

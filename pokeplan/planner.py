@@ -55,6 +55,21 @@ def _ompl():
     return ob, oc, ou
 
 
+_OMPL_SEEDED: list[int] = []
+
+
+def _seed_ompl_once(ou, seed: int):
+    """Seed OMPL's process-wide RNG; OMPL allows this only before its first random draw.
+
+    The Kayser planner draws from its own ``np.random.Generator(seed)`` and is
+    reproducible for every call; OMPL's stock planners are reproducible for
+    the first seed a process plans with (run each seed in a fresh process).
+    """
+    if not _OMPL_SEEDED:
+        ou.RNG.setSeed(int(seed) & 0x7FFFFFFF or 1)
+        _OMPL_SEEDED.append(int(seed))
+
+
 # --- goal ---------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class GoalRegion:
@@ -90,7 +105,9 @@ class GoalRegion:
 class PlannerOptions:
     """Planner settings (meters, radians).
 
-    k: candidate pushes scored per extension. goal_bias: probability that the
+    k: candidate pushes scored per extension; of those whose predicted end pose
+    is valid, the ``max_push_checks`` best get the full push check (object
+    swept between the poses, pusher stroke). goal_bias: probability that the
     target is the goal. orientation_weight: meters per radian in the SE(2)
     distance used for nearest neighbours and scoring. contact_weight: score
     penalty per meter of contact-point change along the perimeter (the paper
@@ -99,7 +116,8 @@ class PlannerOptions:
     """
 
     k: int = 32
-    goal_bias: float = 0.2
+    max_push_checks: int = 8
+    goal_bias: float = 0.1
     orientation_weight: float = 0.1
     contact_weight: float = 0.05
     position_tolerance: float = 0.02
@@ -287,7 +305,10 @@ def _make_kayser_class(ob, oc):
                 if o.contact_weight > 0 and not math.isnan(s_in):
                     ds = np.abs(cand[:, 0] - s_in)
                     score = score + o.contact_weight * np.minimum(ds, 1.0 - ds) * pr.perimeter
-                for i in np.argsort(score, kind="stable"):
+                # cheap filter first (end poses), then full push checks for the best few
+                ok = pr.checker.poses_valid(nxt)
+                order = [i for i in np.argsort(score, kind="stable") if ok[i]][:o.max_push_checks]
+                for i in order:
                     if pr.checker.push_valid(pose, cand[i], nxt[i]):
                         idx = self._add(nxt[i], node, cand[i])
                         if pr.goal.contains(nxt[i:i + 1])[0]:
@@ -399,7 +420,7 @@ class Planner:
             gc.collect()  # release OMPL objects now, not at interpreter exit
 
     def _solve(self, ob, oc, ou, problem, start, time_limit, seed, t0) -> Plan:
-        ou.RNG.setSeed(int(seed) & 0x7FFFFFFF or 1)
+        _seed_ompl_once(ou, seed)
         space = ob.SE2StateSpace()
         x0, x1, y0, y1 = self.scene.workspace
         b = ob.RealVectorBounds(2)

@@ -48,7 +48,8 @@ from . import se2
 from .errors import PokeplanError
 from .objects import Contour
 
-__all__ = ["Obstacle", "Scene", "load_scene", "SceneError", "DEFAULT_WORKSPACE"]
+__all__ = ["Obstacle", "Scene", "load_scene", "scene_from_toml", "builtin_scene_names", "SceneError",
+           "DEFAULT_WORKSPACE"]
 
 DEFAULT_WORKSPACE = (-0.5, 0.5, -0.4, 0.4)  # x_min, x_max, y_min, y_max (m)
 
@@ -162,13 +163,30 @@ def _line_of(text: str, index: int | None, key: str) -> int | None:
     return None
 
 
+def builtin_scene_names() -> list[str]:
+    """Names of the scenes shipped with pokeplan (the benchmark's obstacle scenes)."""
+    from importlib import resources
+
+    files = resources.files("pokeplan").joinpath("builtin_scenes").iterdir()
+    return sorted(p.name[:-5] for p in files if p.name.endswith(".toml"))
+
+
 def load_scene(path=None) -> Scene:
-    """A scene from a TOML file, or the default empty table when ``path`` is None."""
+    """A scene by built-in name (``"wall_gap"``), from a TOML file, or the empty
+    default table when ``path`` is None."""
     if path is None:
         return Scene()
+    if isinstance(path, Scene):
+        return path
+    name = str(path)
+    if not name.endswith(".toml") and not Path(name).exists() and name in builtin_scene_names():
+        from importlib import resources
+
+        text = resources.files("pokeplan").joinpath("builtin_scenes", name + ".toml").read_text()
+        return scene_from_toml(text, f"builtin:{name}")
     path = Path(path)
     if not path.is_file():
-        raise SceneError(f"scene file {path} does not exist")
+        raise SceneError(f"scene file {path} does not exist (built-ins: {', '.join(builtin_scene_names())})")
     text = path.read_text()
     return scene_from_toml(text, str(path), base=path.parent)
 

@@ -1,0 +1,128 @@
+"""Planner benchmark: the Kayser planner against OMPL's RRT and SST on fixed queries.
+
+Usage:
+    python experiments/bench_plan.py [--planners kayser,rrt,sst] [--time-limit 10] [--free 40]
+        [--per-scene 5] [--model box_uniform] [--workers 2] [--json results/bench_plan.json]
+
+Queries (seeded, the same for every planner): ``--free`` queries on the empty
+table from (0, 0, 0) to goals 0.1-0.4 m away with turns of -90..90 degrees,
+and ``--per-scene`` queries in each obstacle scene (wall_gap, u_trap,
+clutter) with planner seeds 0..N-1. Reports success rate, median and 90th
+percentile planning time, and the mean number of pushes of solved queries.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import multiprocessing as mp
+import time
+from pathlib import Path
+
+import numpy as np
+
+SCENE_QUERIES = {
+    "wall_gap": ((-0.25, 0.0, 0.0), (0.25, 0.0, 0.0)),
+    "u_trap": ((0.0, 0.0, 0.0), (0.3, 0.0, 0.0)),
+    "clutter": ((-0.3, -0.2, 0.0), (0.3, 0.2, math.pi / 2)),
+}
+
+
+def queries(n_free: int, per_scene: int, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(n_free):
+        r, phi = rng.uniform(0.1, 0.4), rng.uniform(-math.pi, math.pi)
+        x, y = r * math.cos(phi), r * math.sin(phi)
+        if abs(y) > 0.3:  # keep the goal footprint on the default table
+            y = math.copysign(0.3, y)
+        out.append(("free", (0.0, 0.0, 0.0), (x, y, rng.uniform(-math.pi / 2, math.pi / 2)), i))
+    for name, (s, g) in SCENE_QUERIES.items():
+        out += [(name, s, g, i) for i in range(per_scene)]
+    return out
+
+
+def run_one(args):
+    planner_name, scene_name, start, goal, seed, time_limit, model = args
+    from pokeplan.planner import Planner
+    from pokeplan.scene import load_scene
+
+    scene = None if scene_name == "free" else load_scene(scene_name)
+    planner = Planner(model, scene, planner=planner_name)
+    t0 = time.perf_counter()
+    plan = planner.plan(start, goal, time_limit=time_limit, seed=seed)
+    return {"planner": planner_name, "scene": scene_name, "seed": seed, "goal": list(goal),
+            "status": plan.status, "time_s": time.perf_counter() - t0, "pushes": plan.num_pushes,
+            "tree_size": plan.tree_size}
+
+
+def summarise(rows):
+    table = {}
+    for r in rows:
+        key = (r["planner"], "free" if r["scene"] == "free" else r["scene"])
+        table.setdefault(key, []).append(r)
+    out = []
+    for (planner, scene), rs in sorted(table.items(), key=lambda kv: (kv[0][1] != "free", kv[0][1], kv[0][0])):
+        solved = [r for r in rs if r["status"] == "exact"]
+        times = np.array([r["time_s"] for r in solved]) if solved else np.array([np.nan])
+        out.append({"scene": scene, "planner": planner, "queries": len(rs), "solved": len(solved),
+                    "success_rate": len(solved) / len(rs), "median_time_s": float(np.median(times)),
+                    "p90_time_s": float(np.percentile(times, 90)),
+                    "mean_pushes": float(np.mean([r["pushes"] for r in solved])) if solved else float("nan")})
+    return out
+
+
+def speedups(rows, base="kayser"):
+    """Median over queries solved by both of (other planner's time / base planner's time)."""
+    by = {(r["planner"], r["scene"], r["seed"], tuple(r["goal"])): r for r in rows}
+    res = {}
+    for other in sorted({r["planner"] for r in rows} - {base}):
+        ratios = []
+        for (p, sc, sd, g), r in by.items():
+            if p != other or r["status"] != "exact":
+                continue
+            b = by.get((base, sc, sd, g))
+            if b and b["status"] == "exact":
+                ratios.append(r["time_s"] / b["time_s"])
+        res[other] = {"queries_solved_by_both": len(ratios),
+                      "median_speedup": float(np.median(ratios)) if ratios else float("nan")}
+    return res
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--planners", default="kayser,rrt,sst")
+    ap.add_argument("--time-limit", type=float, default=10.0)
+    ap.add_argument("--free", type=int, default=40)
+    ap.add_argument("--per-scene", type=int, default=5)
+    ap.add_argument("--model", default="box_uniform")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--json", default=None, help="write all rows and the summary here")
+    args = ap.parse_args()
+    qs = queries(args.free, args.per_scene)
+    jobs = [(p, sc, s, g, seed, args.time_limit, args.model) for p in args.planners.split(",") for sc, s, g, seed in qs]
+    print(f"{len(qs)} queries x {len(args.planners.split(','))} planners, {args.time_limit} s limit", flush=True)
+    with mp.get_context("spawn").Pool(args.workers) as pool:
+        rows = []
+        for i, r in enumerate(pool.imap(run_one, jobs)):
+            rows.append(r)
+            if (i + 1) % 20 == 0:
+                print(f"  {i + 1}/{len(jobs)}", flush=True)
+    summary = summarise(rows)
+    print(f"| scene | planner | solved | median time (s) | p90 time (s) | mean pushes |")
+    print("| --- | --- | --- | --- | --- | --- |")
+    for s in summary:
+        print(f"| {s['scene']} | {s['planner']} | {s['solved']}/{s['queries']} | {s['median_time_s']:.3f} | "
+              f"{s['p90_time_s']:.3f} | {s['mean_pushes']:.1f} |")
+    sp = speedups(rows)
+    for k, v in sp.items():
+        print(f"{k}: median time ratio to kayser on {v['queries_solved_by_both']} queries both solved: "
+              f"{v['median_speedup']:.1f}x")
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps({"rows": rows, "summary": summary, "speedups": sp}, indent=1))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,227 @@
+"""Real OMPL planning with the shipped forward model and real FCL checks."""
+
+import json
+import math
+import time
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from pokeplan import se2
+from pokeplan.cli import main
+from pokeplan.model import load_model
+from pokeplan.objects import ObjectSpec
+from pokeplan.planner import GoalRegion, Planner, PlanningError
+from pokeplan.scene import Obstacle, Scene, load_scene
+
+
+@pytest.fixture(scope="module")
+def model():
+    return load_model("box_uniform")
+
+
+@pytest.fixture(scope="module")
+def spec(model):
+    return ObjectSpec.from_dict(model.object_spec)
+
+
+def replay(model, spec, plan):
+    """The plan's controls pushed through the model from its start."""
+    pose = plan.poses[0]
+    out = [pose]
+    for u in plan.controls:
+        pose = se2.compose(pose, model.predict(spec.features(u[None]))[0])
+        out.append(pose)
+    return np.array(out)
+
+
+@pytest.mark.parametrize("goal", [(0.2, 0.1, 0.5), (-0.15, 0.2, -1.2), (0.05, -0.3, math.pi)])
+def test_free_table_plans_reach_the_goal_by_the_model(model, spec, goal):
+    plan = Planner(model).plan((0, 0, 0), goal, time_limit=20, seed=1)
+    assert plan.status == "exact" and plan.num_pushes >= 1
+    poses = replay(model, spec, plan)
+    assert np.allclose(poses, plan.poses, atol=1e-6)
+    assert GoalRegion(goal).contains(poses[-1:])[0]
+    assert plan.poses.shape == (plan.num_pushes + 1, 3)
+    # the pushes are well formed: unit directions, bounds, pre-push behind the contact
+    assert np.allclose(np.linalg.norm(plan.direction_world, axis=1), 1.0)
+    assert np.all(np.abs(plan.controls[:, 1]) <= 0.5) and np.all(plan.controls[:, 2] <= 0.08)
+    assert len(plan.tree_states) == plan.tree_size and plan.tree_parents[0] == -1
+    assert np.all(plan.tree_parents[1:] < np.arange(1, plan.tree_size))
+
+
+def _fcl_world(scene):
+    import fcl
+
+    objs = []
+    for o in scene.obstacles:
+        if o.kind == "box":
+            c, s = math.cos(o.yaw), math.sin(o.yaw)
+            tf = fcl.Transform(np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]]), np.array([*o.center, 0.05]))
+            objs.append(fcl.CollisionObject(fcl.Box(o.size[0], o.size[1], 0.1), tf))
+        elif o.kind == "cylinder":
+            objs.append(fcl.CollisionObject(fcl.Cylinder(o.radius, 0.1), fcl.Transform(np.array([*o.center, 0.05]))))
+        else:  # a convex prism, built here independently of pokeplan.collision
+            fp = o.footprint
+            n = len(fp)
+            verts = np.vstack([np.column_stack([fp, np.zeros(n)]), np.column_stack([fp, np.full(n, 0.1)])])
+            faces = [n, *reversed(range(n)), n, *range(n, 2 * n)]
+            for i in range(n):
+                faces += [4, i, (i + 1) % n, n + (i + 1) % n, n + i]
+            objs.append(fcl.CollisionObject(fcl.Convex(verts, n + 2, np.array(faces)), fcl.Transform()))
+    return objs
+
+
+def _object_at(spec, pose):
+    """The object as an FCL box at ``pose`` (an independent model: box_uniform is a box)."""
+    import fcl
+
+    lo, hi = spec.contour.vertices.min(axis=0), spec.contour.vertices.max(axis=0)
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    tf = fcl.Transform(np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]]), np.array([pose[0], pose[1], 0.02]))
+    return fcl.CollisionObject(fcl.Box(*(hi - lo), 0.04), tf)
+
+
+@pytest.mark.parametrize("name,start,goal", [
+    ("wall_gap", (-0.25, 0.0, 0.0), (0.25, 0.0, 0.0)),
+    ("clutter", (-0.3, -0.2, 0.0), (0.3, 0.2, math.pi / 2)),
+])
+def test_obstacle_plans_are_collision_free(model, spec, name, start, goal):
+    import fcl
+
+    scene = load_scene(name)
+    planner = Planner(model, scene)
+    plan = planner.plan(start, goal, time_limit=30, seed=0)
+    assert plan.status == "exact"
+    world = _fcl_world(scene)
+    x0, x1, y0, y1 = scene.workspace
+    for a, b in zip(plan.poses[:-1], plan.poses[1:]):
+        for t in np.linspace(0, 1, 11):
+            pose = np.array([a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1]),
+                             a[2] + t * se2.angle_difference(b[2], a[2])])
+            body = _object_at(spec, pose)
+            for ob in world:
+                assert not fcl.collide(body, ob, fcl.CollisionRequest(), fcl.CollisionResult())
+            corners = se2.transform_points(pose, spec.contour.vertices)
+            assert np.all((corners[:, 0] >= x0) & (corners[:, 0] <= x1) & (corners[:, 1] >= y0) & (corners[:, 1] <= y1))
+    for p in plan.prepush_world:  # the pusher's approach point is free too
+        pusher = fcl.CollisionObject(fcl.Cylinder(0.01, 0.05), fcl.Transform(np.array([p[0], p[1], 0.025])))
+        for ob in world:
+            assert not fcl.collide(pusher, ob, fcl.CollisionRequest(), fcl.CollisionResult())
+    if name == "wall_gap":  # the object crosses x = 0 through the gap (y in [0.10, 0.26])
+        i = int(np.flatnonzero((plan.poses[:-1, 0] < 0) & (plan.poses[1:, 0] >= 0))[0])
+        a, b = plan.poses[i], plan.poses[i + 1]
+        y = a[1] + (0 - a[0]) / (b[0] - a[0]) * (b[1] - a[1])
+        assert 0.10 < y < 0.26
+
+
+def test_same_seed_same_plan(model):
+    planner = Planner(model, load_scene("wall_gap"), max_iterations=2000)
+    a = planner.plan((-0.25, 0, 0), (0.25, 0, 0), time_limit=60, seed=5)
+    b = planner.plan((-0.25, 0, 0), (0.25, 0, 0), time_limit=60, seed=5)
+    c = planner.plan((-0.25, 0, 0), (0.25, 0, 0), time_limit=60, seed=6)
+    assert np.array_equal(a.poses, b.poses) and np.array_equal(a.controls, b.controls)
+    assert a.tree_size == b.tree_size
+    assert not (len(a.poses) == len(c.poses) and np.array_equal(a.poses, c.poses))
+
+
+def test_stock_rrt_solves_an_easy_query(model, spec):
+    """OMPL's RRT extends with one random push at a time: give it a roomy goal region."""
+    planner = Planner(model, planner="rrt", position_tolerance=0.04, orientation_tolerance=0.4)
+    plan = planner.plan((0, 0, 0), (0.1, 0.0, 0.0), time_limit=30, seed=0)
+    assert plan.status == "exact" and plan.planner == "rrt"
+    assert GoalRegion((0.1, 0.0, 0.0), 0.04, 0.4).contains(replay(model, spec, plan)[-1:])[0]
+    assert plan.tree_size > 1
+
+
+def test_unreachable_goal_is_approximate_within_the_time_limit(model):
+    ring = (Obstacle.box((0.3, 0.12), (0.24, 0.02)), Obstacle.box((0.3, -0.12), (0.24, 0.02)),
+            Obstacle.box((0.19, 0.0), (0.02, 0.26)), Obstacle.box((0.41, 0.0), (0.02, 0.26)))
+    t0 = time.perf_counter()
+    plan = Planner(model, Scene(obstacles=ring)).plan((0, 0, 0), (0.3, 0.0, 0.0), time_limit=1.0, seed=0)
+    assert time.perf_counter() - t0 < 2.0
+    assert plan.status == "approximate" and plan.goal_distance > 0
+
+
+def test_bad_queries(model):
+    planner = Planner(model, load_scene("wall_gap"))
+    with pytest.raises(PlanningError, match="goal pose .* collides with obstacle 'wall south'"):
+        planner.plan((-0.25, 0, 0), (0.0, -0.2, 0.0))
+    with pytest.raises(PlanningError, match="start pose .* outside the workspace"):
+        planner.plan((0.9, 0, 0), (0.25, 0, 0))
+    with pytest.raises(PlanningError, match="time limit"):
+        planner.plan((-0.25, 0, 0), (0.25, 0, 0), time_limit=0)
+    with pytest.raises(PlanningError, match="unknown planner"):
+        Planner(model, planner="astar")
+
+
+PLAN_SCHEMA = {
+    "type": "object",
+    "required": ["status", "planning_time_s", "seed", "start", "goal", "poses", "pushes", "tree_size"],
+    "properties": {
+        "status": {"enum": ["exact", "approximate", "failed"]},
+        "planning_time_s": {"type": "number", "minimum": 0},
+        "seed": {"type": "integer"},
+        "start": {"$ref": "#/$defs/pose"}, "goal": {"$ref": "#/$defs/pose"},
+        "poses": {"type": "array", "items": {"$ref": "#/$defs/pose"}, "minItems": 1},
+        "pushes": {"type": "array", "items": {
+            "type": "object",
+            "required": ["contact_object", "contact_world", "direction_world", "beta", "distance", "prepush_world"],
+            "properties": {k: {"$ref": "#/$defs/xy"} for k in
+                           ("contact_object", "contact_world", "direction_world", "prepush_world")}
+            | {"beta": {"type": "number"}, "distance": {"type": "number", "exclusiveMinimum": 0}}}},
+        "tree_size": {"type": "integer", "minimum": 1},
+    },
+    "$defs": {"pose": {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3},
+              "xy": {"type": "array", "items": {"type": "number"}, "minItems": 2, "maxItems": 2}},
+}
+
+
+def test_cli_json_validates_against_the_schema(tmp_path):
+    import jsonschema
+
+    res = CliRunner().invoke(main, ["plan", "--goal", "0.2,0.1,30deg", "--json", "--plot", str(tmp_path / "p.png")])
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.output)
+    jsonschema.validate(out, PLAN_SCHEMA)
+    assert len(out["pushes"]) == len(out["poses"]) - 1
+    assert out["goal"][2] == pytest.approx(math.radians(30))
+    assert (tmp_path / "p.png").stat().st_size > 10_000
+    res = CliRunner().invoke(main, ["plan", "--goal", "0.2,0.1,0.3"])
+    assert res.exit_code == 0 and res.output.startswith("exact:")
+
+
+@pytest.mark.parametrize("args,msg", [
+    (["--goal", "1,2"], "--goal needs x,y,theta"),
+    (["--goal", "a,b,c"], "--goal needs numbers"),
+    (["--goal", "0.9,0,0"], "goal pose (+0.900, +0.000, +0.000) is invalid: it is (partly) outside the workspace"),
+    (["--goal", "0.0,-0.2,0", "--start", "-0.25,0,0", "--scene", "wall_gap"], "collides with obstacle 'wall south'"),
+    (["--goal", "0.25,0,0", "--start", "0,0,0", "--scene", "wall_gap"], "start pose"),
+    (["--goal", "0.2,0,0", "--planner", "astar"], "unknown planner 'astar'"),
+    (["--goal", "0.2,0,0", "--model", "no_such_model"], "unknown model 'no_such_model'"),
+    (["--goal", "0.2,0,0", "--time-limit", "-1"], "time limit must be positive"),
+    (["--goal", "0.2,0,0", "--scene", "missing.toml"], "does not exist"),
+])
+def test_cli_errors_are_one_line(args, msg, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    res = CliRunner().invoke(main, ["plan", *args])
+    lines = [ln for ln in res.output.splitlines() if ln.strip()]
+    assert res.exit_code == 2, res.output
+    assert len(lines) == 1 and msg in lines[0], lines
+
+
+def test_cli_scene_with_a_bad_field_names_it(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[[obstacles]]\ntype = "box"\ncenter = [0.2, 0.0]\nsize = [0.05, "wide"]\n')
+    res = CliRunner().invoke(main, ["plan", "--goal", "0.1,0,0", "--scene", str(bad)])
+    assert res.exit_code == 2 and f"{bad}:4: obstacle 1: field 'size'" in res.output
+
+
+def test_cli_unreachable_goal_exits_3(tmp_path):
+    ring = tmp_path / "ring.toml"
+    ring.write_text("".join(f'[[obstacles]]\ntype = "box"\ncenter = {c}\nsize = {s}\n' for c, s in [
+        ([0.3, 0.12], [0.24, 0.02]), ([0.3, -0.12], [0.24, 0.02]), ([0.19, 0.0], [0.02, 0.26]),
+        ([0.41, 0.0], [0.02, 0.26])]))
+    res = CliRunner().invoke(main, ["plan", "--goal", "0.3,0,0", "--scene", str(ring), "--time-limit", "0.5"])
+    assert res.exit_code == 3 and res.output.startswith("approximate:")
