@@ -42,6 +42,7 @@ from .errors import ObjectSpecError
 __all__ = [
     "Contour",
     "PushBounds",
+    "Push",
     "Stroke",
     "ObjectSpec",
     "load_object",
@@ -211,6 +212,39 @@ class Stroke:
 
 
 @dataclass(frozen=True)
+class Push:
+    """One push, in the object frame and in the world (meters, radians).
+
+    ``control`` is (s, beta, d); ``contact_object`` the contact in the object
+    frame; the ``*_world`` fields are at the object pose the push was made for:
+    contact point, unit direction, pusher centre at contact (``start_world``),
+    after the stroke (``end_world``) and at the pre-push point.
+    """
+
+    control: np.ndarray
+    contact_object: np.ndarray
+    contact_world: np.ndarray
+    direction_world: np.ndarray
+    start_world: np.ndarray
+    end_world: np.ndarray
+    prepush_world: np.ndarray
+
+    @property
+    def beta(self) -> float:
+        return float(self.control[1])
+
+    @property
+    def distance(self) -> float:
+        return float(self.control[2])
+
+    def to_dict(self) -> dict:
+        return {"contact_object": self.contact_object.tolist(), "contact_world": self.contact_world.tolist(),
+                "direction_world": self.direction_world.tolist(), "beta": self.beta, "distance": self.distance,
+                "s": float(self.control[0]), "prepush_world": self.prepush_world.tolist(),
+                "end_world": self.end_world.tolist()}
+
+
+@dataclass(frozen=True)
 class ObjectSpec:
     """A pushable object: shape, mass properties and table friction.
 
@@ -275,6 +309,13 @@ class ObjectSpec:
             end=se2.transform_points(pose, end),
             prepush=se2.transform_points(pose, prepush),
         )
+
+    def push_at(self, pose, control, pusher_radius: float, clearance: float) -> Push:
+        """The :class:`Push` of control (s, beta, d) for the object at world ``pose``."""
+        c = np.asarray(control, dtype=float).reshape(3)
+        st = self.stroke(pose, c[None], pusher_radius, clearance)
+        return Push(c.copy(), self.features(c[None])[0, :2], st.contact[0], st.direction[0], st.start[0], st.end[0],
+                    st.prepush[0])
 
     def controls_from_stroke(self, pose, start_world, end_world, pusher_radius: float):
         """Inverse of :meth:`stroke`: pusher centre at contact and end (N, 2) -> controls (N, 3).

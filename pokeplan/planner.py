@@ -176,6 +176,10 @@ class Plan:
     def success(self) -> bool:
         return self.status == "exact"
 
+    def push(self, i: int, spec: ObjectSpec, pusher_radius: float = 0.01, clearance: float = 0.005):
+        """Push ``i`` as a :class:`pokeplan.objects.Push` at its planned pose."""
+        return spec.push_at(self.poses[i], self.controls[i], pusher_radius, clearance)
+
     def to_dict(self) -> dict:
         pushes = [{
             "contact_object": self.contact_object[i].tolist(),

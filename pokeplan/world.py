@@ -342,6 +342,23 @@ class PushWorld:
         length = self.config.clearance + float(np.atleast_2d(control)[0, 2])
         return self._execute_line(before, start, u, length)
 
+    def execute(self, push) -> PushResult:
+        """Execute a :class:`pokeplan.objects.Push` along its world-frame stroke
+        (pre-push point to the end of the stroke)."""
+        return self.push_world(push.prepush_world, push.end_world)
+
+    def add_scene(self, scene) -> list[int]:
+        """Add a :class:`pokeplan.scene.Scene`'s obstacles as static bodies; returns their ids."""
+        ids = []
+        for o in scene.obstacles:
+            if o.kind == "box":
+                ids.append(self.add_box_obstacle(o.center, o.size, o.yaw, o.height))
+            elif o.kind == "cylinder":
+                ids.append(self.add_cylinder_obstacle(o.center, o.radius, o.height))
+            else:
+                ids.append(self.add_polygon_obstacle(o.footprint, o.height))
+        return ids
+
     def push_world(self, start_world, end_world) -> PushResult:
         """Push along a world-frame line: pusher centre from ``start_world`` to ``end_world`` (x, y)."""
         before = self.observe()

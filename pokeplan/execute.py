@@ -1,0 +1,239 @@
+"""Closed-loop execution with threshold-triggered replanning (Kayser et al., end of III-C).
+
+The executor follows a plan push by push. After each push it observes the
+object and compares the pose with the planned one; only when they differ by
+more than ``position_threshold`` or ``orientation_threshold`` does it replan
+from the observed pose. Otherwise it keeps following the plan, so that a
+sampling-based plan is not thrown away after every step (as plain MPC would).
+
+Pushes are object-centric: the next control (s, beta, d) of the plan is
+applied to the object where it *is* (the observed pose), not where the plan
+expected it, and the executor hands the world-frame push to ``execute``.
+
+The world is two callables, so a real robot plugs in the same way as the
+PyBullet world (:class:`SimulatedWorld`):
+
+    observe() -> (x, y, theta)        the object's pose, world frame
+    execute(push: Push) -> None       move the pusher from push.prepush_world
+                                      to push.end_world (raise ObjectLost if
+                                      the object tipped or left the table)
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import se2
+from .errors import PokeplanError
+from .objects import ObjectSpec, Push
+from .planner import GoalRegion, Plan, Planner
+
+__all__ = ["ExecutionOptions", "Step", "RunRecord", "Executor", "ObjectLost", "SimulatedWorld", "REASONS"]
+
+REASONS = ("goal_reached", "budget", "plan_failed", "object_lost")
+
+
+class ObjectLost(PokeplanError):
+    """The object tipped over or left the table during execution."""
+
+    exit_code = 4
+
+
+@dataclass(frozen=True)
+class ExecutionOptions:
+    """When to replan and when to stop.
+
+    position_threshold, orientation_threshold: replan when the observed pose is
+    farther than this from the planned pose (m, rad). The defaults, 1 cm and
+    0.1 rad, are about 2.5 times the forward model's mean one-push error on the
+    shipped box models (3.7 mm, 0.044 rad): a typical single-push error keeps
+    the plan, accumulated drift or a disturbance replans.
+    max_pushes: the push budget. plan_time_limit: seconds per (re)plan.
+    """
+
+    position_threshold: float = 0.01
+    orientation_threshold: float = 0.1
+    max_pushes: int = 25
+    plan_time_limit: float = 5.0
+
+    def __post_init__(self):
+        if self.max_pushes <= 0:
+            raise PokeplanError(f"the push budget must be positive, got {self.max_pushes}")
+        if self.position_threshold <= 0 or self.orientation_threshold <= 0:
+            raise PokeplanError("replanning thresholds must be positive")
+        if self.plan_time_limit <= 0:
+            raise PokeplanError(f"the planning time limit must be positive, got {self.plan_time_limit}")
+
+
+@dataclass(frozen=True)
+class Step:
+    """One executed push and what followed."""
+
+    push: Push
+    planned_pose: np.ndarray
+    observed_pose: np.ndarray
+    replanned: bool
+    why: str | None
+    execute_time_s: float
+    plan_time_s: float
+
+    def to_dict(self) -> dict:
+        return {"push": self.push.to_dict(), "planned_pose": self.planned_pose.tolist(),
+                "observed_pose": self.observed_pose.tolist(), "replanned": self.replanned, "why": self.why,
+                "execute_time_s": self.execute_time_s, "plan_time_s": self.plan_time_s}
+
+
+@dataclass(frozen=True)
+class RunRecord:
+    """Everything a run did: its steps, plans and outcome."""
+
+    success: bool
+    reason: str
+    start: np.ndarray
+    goal: np.ndarray
+    final_pose: np.ndarray
+    steps: tuple[Step, ...]
+    plans: tuple[Plan, ...] = field(repr=False)
+    time_s: float
+    seed: int
+    policy: str
+    message: str = ""
+
+    @property
+    def num_pushes(self) -> int:
+        return len(self.steps)
+
+    @property
+    def num_replans(self) -> int:
+        return sum(s.replanned for s in self.steps)
+
+    def to_dict(self) -> dict:
+        return {"success": self.success, "reason": self.reason, "start": self.start.tolist(),
+                "goal": self.goal.tolist(), "final_pose": self.final_pose.tolist(), "num_pushes": self.num_pushes,
+                "num_replans": self.num_replans, "time_s": self.time_s, "seed": self.seed, "policy": self.policy,
+                "message": self.message, "planning_time_s": sum(p.planning_time_s for p in self.plans),
+                "steps": [s.to_dict() for s in self.steps]}
+
+
+class Executor:
+    """Follows plans of ``planner`` on a world given as ``observe`` and ``execute`` callables.
+
+    Args:
+        planner: a :class:`pokeplan.planner.Planner` (its model, scene and goal tolerances).
+        observe: () -> pose (3,), world frame.
+        execute: (Push) -> None; raises ObjectLost when the object is gone.
+        options: thresholds and budget.
+    """
+
+    def __init__(self, planner: Planner, observe: Callable[[], np.ndarray], execute: Callable[[Push], None],
+                 options: ExecutionOptions | None = None):
+        self.planner = planner
+        self.observe = observe
+        self.execute = execute
+        self.options = options or ExecutionOptions()
+        self.spec: ObjectSpec = planner.spec
+        o = planner.options
+        self.goal_tolerances = (o.position_tolerance, o.orientation_tolerance)
+
+    def _push(self, pose, control) -> Push:
+        o = self.planner.options
+        return self.spec.push_at(pose, control, o.pusher_radius, o.clearance)
+
+    def run(self, goal, seed: int = 0) -> RunRecord:
+        """Push the object to ``goal`` (3,); see :class:`RunRecord` for what comes back."""
+        opt = self.options
+        t0 = time.perf_counter()
+        goal = np.asarray(goal, float)
+        region = GoalRegion(tuple(goal), *self.goal_tolerances)
+        start = np.asarray(self.observe(), float)
+        pose = start
+        steps: list[Step] = []
+        plans: list[Plan] = []
+
+        def finish(reason, message=""):
+            return RunRecord(reason == "goal_reached", reason, start, goal, np.asarray(pose, float), tuple(steps),
+                             tuple(plans), time.perf_counter() - t0, seed, self.planner.planner_name, message)
+
+        def replan(at):
+            p = self.planner.plan(at, goal, time_limit=opt.plan_time_limit, seed=seed + len(plans))
+            plans.append(p)
+            return p
+
+        if region.contains(pose[None])[0]:
+            return finish("goal_reached")
+        plan = replan(pose)
+        i = 0
+        while True:
+            if region.contains(np.asarray(pose)[None])[0]:
+                return finish("goal_reached")
+            if len(steps) >= opt.max_pushes:
+                return finish("budget", f"{opt.max_pushes} pushes did not reach the goal")
+            if plan.num_pushes == 0 or i >= plan.num_pushes:
+                plan_t0 = time.perf_counter()
+                plan = replan(pose)
+                i = 0
+                if plan.num_pushes == 0:
+                    return finish("plan_failed", f"no plan from the observed pose ({plan.status})")
+                if steps:
+                    old = steps[-1]
+                    steps[-1] = Step(old.push, old.planned_pose, old.observed_pose, True,
+                                     old.why or "the plan ended outside the goal region", old.execute_time_s,
+                                     old.plan_time_s + time.perf_counter() - plan_t0)
+            push = self._push(pose, plan.controls[i])
+            te = time.perf_counter()
+            try:
+                self.execute(push)
+            except ObjectLost as exc:
+                pose = np.asarray(self.observe(), float)
+                steps.append(Step(push, plan.poses[i + 1].copy(), pose, False, None, time.perf_counter() - te, 0.0))
+                return finish("object_lost", str(exc))
+            exec_time = time.perf_counter() - te
+            pose = np.asarray(self.observe(), float)
+            planned = plan.poses[i + 1].copy()
+            dp = float(math.hypot(pose[0] - planned[0], pose[1] - planned[1]))
+            da = float(abs(se2.angle_difference(pose[2], planned[2])))
+            why = None
+            plan_time = 0.0
+            in_goal = region.contains(pose[None])[0]
+            if not in_goal and (dp > opt.position_threshold or da > opt.orientation_threshold):
+                why = f"observed pose {dp * 1000:.1f} mm and {da:.3f} rad from the plan"
+                tp = time.perf_counter()
+                plan = replan(pose)
+                plan_time = time.perf_counter() - tp
+                i = 0
+                steps.append(Step(push, planned, pose, True, why, exec_time, plan_time))
+                if plan.num_pushes == 0:
+                    return finish("plan_failed", f"no plan from the observed pose ({plan.status})")
+            else:
+                steps.append(Step(push, planned, pose, False, None, exec_time, 0.0))
+                i += 1
+
+
+class SimulatedWorld:
+    """The PyBullet world as observe/execute callables for :class:`Executor`.
+
+    ``disturb`` (optional) is called after every push with (world, push index)
+    and may move the object, to test replanning.
+    """
+
+    def __init__(self, world, disturb: Callable | None = None):
+        self.world = world
+        self.disturb = disturb
+        self.results = []
+
+    def observe(self):
+        return self.world.observe()
+
+    def execute(self, push: Push):
+        res = self.world.execute(push)
+        self.results.append(res)
+        if res.tipped or res.off_table:
+            raise ObjectLost(f"the object {'tipped over' if res.tipped else 'left the table'} "
+                             f"at ({res.pose_after[0]:+.3f}, {res.pose_after[1]:+.3f})")
+        if self.disturb is not None:
+            self.disturb(self.world, len(self.results) - 1)
