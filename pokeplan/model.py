@@ -146,6 +146,7 @@ class ForwardModel:
         self.meta = dict(meta)
         self._act = {"relu": _relu, "tanh": np.tanh, "elu": _elu}[config.activation]
         self._folded = self._fold()
+        self._hidden, self._last = self._folded[:-1], self._folded[-1]
         self._torch = None
 
     # normalisation folded into the first and last layers: x -> W'x + b' on raw encodings
@@ -158,7 +159,8 @@ class ForwardModel:
         layers[0] = (w0 * a[:, None], b0 + c @ w0)
         wl, bl = layers[-1]
         layers[-1] = (wl * self.out_scale[None, :], bl * self.out_scale + self.out_mean)
-        return [(w.astype(np.float32), b.astype(np.float32)) for w, b in layers]
+        return [(_flush_subnormals(w.astype(np.float32)), _flush_subnormals(b.astype(np.float32)))
+                for w, b in layers]
 
     @property
     def object_spec(self) -> dict:
@@ -173,13 +175,27 @@ class ForwardModel:
         return self.config.eta
 
     def predict(self, features) -> np.ndarray:
-        """Features (N, 5) -> displacements (N, 3) in the object frame (NumPy path)."""
-        h = encode_features(features).astype(np.float32)
-        layers = self._folded
-        for w, b in layers[:-1]:
-            h = self._act(h @ w + b)
-        w, b = layers[-1]
-        return (h @ w + b).astype(float)
+        """Features (N, 5) -> displacements (N, 3) in the object frame (NumPy path).
+
+        Written for small batches: in-place float32 operations, no temporaries
+        beyond one array per layer.
+        """
+        f = np.asarray(features, dtype=float)
+        if f.ndim != 2 or f.shape[1] != 5:
+            raise ModelError(f"push features must have shape (N, 5), got {f.shape}")
+        h = np.empty((len(f), 6), dtype=np.float32)
+        h[:, :2] = f[:, :2]
+        h[:, 2] = np.cos(f[:, 2])
+        h[:, 3] = np.sin(f[:, 2])
+        h[:, 4:] = f[:, 3:]
+        act = self._act
+        for w, b in self._hidden:
+            h = h @ w
+            h += b
+            h = act(h)
+        h = h @ self._last[0]
+        h += self._last[1]
+        return h.astype(float)
 
     def predict_torch(self, features, device: str = "cpu") -> np.ndarray:
         """The same as :meth:`predict`, run by torch (faster for batches of 10^4 and more)."""
@@ -272,6 +288,14 @@ class ForwardModel:
         except (KeyError, TypeError, ValueError) as exc:
             raise ModelError(f"{path}: model file is incomplete ({exc})") from None
         return model
+
+
+def _flush_subnormals(a: np.ndarray) -> np.ndarray:
+    """Zero float32 subnormals: trained weights can hold some, and x86 matrix products
+    slow down a hundredfold on them (changes no prediction beyond 1e-38)."""
+    a = np.array(a, dtype=np.float32)
+    a[np.abs(a) < np.finfo(np.float32).tiny] = 0.0
+    return a
 
 
 def _relu(x):
