@@ -413,5 +413,132 @@ def plan(goal, start, model_name, scene, planner_name, time_limit, max_iteration
         sys.exit(3)
 
 
+# --- closed loop and benchmark ---------------------------------------------------------
+@main.command("run")
+@click.option("--goal", required=True, help="Goal pose x,y,theta (m, m, rad; or e.g. 90deg).")
+@click.option("--start", default="0,0,0", show_default=True, help="Start pose x,y,theta.")
+@click.option("--object", "object_name", default=None, help="Simulated object [default: the model's].")
+@click.option("--model", "model_name", default="box_uniform", show_default=True, help="Model name or file.")
+@click.option("--scene", type=click.Path(), default=None, help="Scene name or TOML file.")
+@click.option("--policy", type=click.Choice(["kayser", "grp"]), default="kayser", show_default=True)
+@click.option("--seed", default=0, show_default=True, type=int)
+@click.option("--max-pushes", default=25, show_default=True, type=int, help="Push budget.")
+@click.option("--position-threshold", default=0.01, show_default=True, type=float, help="Replan beyond (m).")
+@click.option("--orientation-threshold", default=0.1, show_default=True, type=float, help="Replan beyond (rad).")
+@click.option("--position-tolerance", default=0.02, show_default=True, type=float, help="Goal region (m).")
+@click.option("--orientation-tolerance", default=0.1, show_default=True, type=float, help="Goal region (rad).")
+@click.option("--plan-time-limit", default=5.0, show_default=True, type=float, help="Seconds per plan.")
+@click.option("--json", "as_json", is_flag=True, help="Print the run record as JSON.")
+@click.option("--plot", type=click.Path(dir_okay=False), default=None, help="Executed over planned (PNG).")
+@click.option("--gui", is_flag=True, help="Show PyBullet's window.")
+@click.option("--record", type=click.Path(dir_okay=False), default=None, help="Save a GIF from PyBullet's camera.")
+def run_cmd(goal, start, object_name, model_name, scene, policy, seed, max_pushes, position_threshold,
+            orientation_threshold, position_tolerance, orientation_tolerance, plan_time_limit, as_json, plot, gui,
+            record):
+    """Push the simulated object to --goal in closed loop (plan, follow, replan on deviation)."""
+    from .bench import simulate_run
+    from .execute import ExecutionOptions
+    from .scene import load_scene
+
+    goal_pose, start_pose = parse_pose(goal, "--goal"), parse_pose(start, "--start")
+    sc = load_scene(scene)
+    options = ExecutionOptions(position_threshold=position_threshold, orientation_threshold=orientation_threshold,
+                               max_pushes=max_pushes, plan_time_limit=plan_time_limit)
+    frames = [] if record else None
+    rec = simulate_run(goal_pose, start_pose, object_name, model_name, sc, policy, "both", seed,
+                       plan_tolerance=(position_tolerance, orientation_tolerance), options=options, gui=gui,
+                       on_frame=frames.append if frames is not None else None)
+    if record:
+        from .plots import save_gif
+
+        save_gif(frames, record)
+    if plot:
+        from .objects import load_object
+        from .plots import plot_run
+
+        spec = load_object(object_name) if object_name else None
+        if spec is None:
+            from .model import load_model
+            from .objects import ObjectSpec
+
+            spec = ObjectSpec.from_dict(load_model(model_name).object_spec)
+        plot_run(rec, sc, spec, plot)
+    if as_json:
+        click.echo(json.dumps(rec.to_dict()))
+    else:
+        click.echo(f"{rec.reason}: {rec.num_pushes} pushes, {rec.num_replans} replans, {rec.time_s:.1f} s; final pose "
+                   f"({rec.final_pose[0]:+.3f}, {rec.final_pose[1]:+.3f}, {rec.final_pose[2]:+.3f})"
+                   + (f" ({rec.message})" if rec.message else ""))
+        for i, st in enumerate(rec.steps):
+            o, pl = st.observed_pose, st.planned_pose
+            click.echo(f"{i + 1:3d} observed ({o[0]:+.3f}, {o[1]:+.3f}, {o[2]:+.3f})  planned ({pl[0]:+.3f}, "
+                       f"{pl[1]:+.3f}, {pl[2]:+.3f})" + (f"  replanned: {st.why}" if st.replanned else ""))
+    if rec.reason == "object_lost":
+        sys.exit(4)
+    if not rec.success:
+        sys.exit(3)
+
+
+@main.command()
+@click.option("--tasks", default="reposition,reorient,both", show_default=True)
+@click.option("--objects", default=None, help="NAME or NAME:MODEL, comma separated [default: the benchmark set].")
+@click.option("--policies", default="kayser,grp", show_default=True)
+@click.option("--trials", default=20, show_default=True, type=int, help="Trials per task and object.")
+@click.option("--scenes", default="", help="Obstacle scenes too: wall_gap,u_trap,clutter.")
+@click.option("--tight", is_flag=True, help="Also score at the tight tolerance (±1 cm, ±5°).")
+@click.option("--seed", default=0, show_default=True, type=int)
+@click.option("--workers", default=2, show_default=True, type=int)
+@click.option("--out", type=click.Path(file_okay=False), default="results", show_default=True,
+              help="Directory for rows.jsonl (resumable) and tables.md.")
+@click.option("--quick", is_flag=True, help="A smoke-test size: 2 trials, two objects.")
+@click.option("--json", "as_json", is_flag=True, help="Print all rows as JSON.")
+def bench(tasks, objects, policies, trials, scenes, tight, seed, workers, out, quick, as_json):
+    """Push-Net's protocol (Tables I-III) for the Kayser planner and GRP, in PyBullet."""
+    from tqdm import tqdm
+
+    from . import bench as bm
+
+    task_list = [t for t in tasks.split(",") if t]
+    policy_list = [p for p in policies.split(",") if p]
+    for p in policy_list:
+        if p not in bm.POLICIES:
+            raise PokeplanError(f"unknown policy {p!r}; choose from {', '.join(bm.POLICIES)}")
+    obj_list = objects.split(",") if objects else list(bm.DEFAULT_OBJECTS)
+    scene_list = [s for s in scenes.split(",") if s]
+    for s in scene_list:
+        if s not in bm.SCENE_QUERIES:
+            raise PokeplanError(f"unknown scene {s!r}; choose from {', '.join(bm.SCENE_QUERIES)}")
+    if quick:
+        trials, obj_list = 2, obj_list[:2]
+    if trials <= 0:
+        raise PokeplanError(f"--trials must be positive, got {trials}")
+    from .model import load_model
+    from .objects import load_object
+
+    for o in obj_list:  # fail fast on unknown names
+        name, _, model = o.partition(":")
+        load_object(name)
+        load_model(model or name)
+    tols = ("pushnet", "tight") if tight else ("pushnet",)
+    trial_list = bm.make_trials(task_list, obj_list, trials, seed, tols, scene_list)
+    out_dir = Path(out)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise PokeplanError(f"cannot create {out_dir}: {exc.strerror}") from None
+    bar = tqdm(total=len(trial_list) * len(policy_list), desc="bench", unit="run", file=sys.stderr,
+               disable=as_json or None)
+    rows = bm.run_bench(trial_list, policy_list, out_dir / "rows.jsonl", workers=workers,
+                        progress=lambda r: bar.update(1))
+    bar.close()
+    text = bm.tables(rows)
+    (out_dir / "tables.md").write_text(text)
+    if as_json:
+        click.echo(json.dumps(rows))
+    else:
+        click.echo(text)
+        click.echo(f"rows: {out_dir / 'rows.jsonl'}; tables: {out_dir / 'tables.md'}")
+
+
 if __name__ == "__main__":  # pragma: no cover
     main()

@@ -54,12 +54,16 @@ class ExecutionOptions:
     shipped box models (3.7 mm, 0.044 rad): a typical single-push error keeps
     the plan, accumulated drift or a disturbance replans.
     max_pushes: the push budget. plan_time_limit: seconds per (re)plan.
+    success_tolerance: (m, rad) of the region that ends the run; None uses the
+    planner's goal tolerances. A benchmark plans into a tighter region than it
+    scores, so that execution noise near the boundary still counts as success.
     """
 
     position_threshold: float = 0.01
     orientation_threshold: float = 0.1
     max_pushes: int = 25
     plan_time_limit: float = 5.0
+    success_tolerance: tuple[float, float] | None = None
 
     def __post_init__(self):
         if self.max_pushes <= 0:
@@ -138,7 +142,7 @@ class Executor:
         self.options = options or ExecutionOptions()
         self.spec: ObjectSpec = planner.spec
         o = planner.options
-        self.goal_tolerances = (o.position_tolerance, o.orientation_tolerance)
+        self.goal_tolerances = self.options.success_tolerance or (o.position_tolerance, o.orientation_tolerance)
 
     def _push(self, pose, control) -> Push:
         o = self.planner.options

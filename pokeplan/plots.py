@@ -166,3 +166,52 @@ def plot_plan(plan, scene, spec: ObjectSpec, path, title: str = ""):
                           f"{plan.planning_time_s:.2f} s")
     ax.legend(loc="upper right", fontsize=8)
     _save(fig, path)
+
+
+def plot_run(record, scene, spec: ObjectSpec, path, title: str = ""):
+    """The executed trajectory (observed poses, blue) over the plans (dashed), the goal in green."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(8, 6.5))
+    x0, x1, y0, y1 = scene.workspace
+    ax.plot([x0, x1, x1, x0, x0], [y0, y0, y1, y1, y0], color="0.4", lw=1)
+    for o in scene.obstacles:
+        fp = np.vstack([o.footprint, o.footprint[:1]])
+        ax.fill(fp[:, 0], fp[:, 1], color="0.55", zorder=2)
+    for k, plan in enumerate(record.plans):
+        ax.plot(*plan.poses[:, :2].T, ls="--", lw=1, color="tab:orange", alpha=0.8, zorder=3,
+                label="plans (first and replans)" if k == 0 else None)
+    g = spec.footprint_world(record.goal)
+    ax.fill(*np.vstack([g, g[:1]]).T, color="tab:green", alpha=0.35, zorder=3, label="goal")
+    observed = np.vstack([record.start[None]] + [s.observed_pose[None] for s in record.steps])
+    for i, pose in enumerate(observed):
+        fp = spec.footprint_world(pose)
+        ax.plot(*np.vstack([fp, fp[:1]]).T, color="tab:blue", lw=1.0, alpha=0.35 + 0.65 * i / max(len(observed) - 1, 1),
+                zorder=4, label="executed" if i == 0 else None)
+    ax.plot(*observed[:, :2].T, "o-", color="tab:blue", ms=3, lw=1.2, zorder=5)
+    for s in record.steps:
+        p0, p1 = s.push.prepush_world, s.push.end_world
+        ax.annotate("", xy=p1, xytext=p0, zorder=6, arrowprops=dict(arrowstyle="->", color="k", lw=0.8))
+        if s.replanned:
+            ax.plot(*s.observed_pose[:2], "x", color="tab:red", ms=8, mew=2, zorder=6)
+    ax.set_xlim(x0 - 0.02, x1 + 0.02)
+    ax.set_ylim(y0 - 0.02, y1 + 0.02)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(title or f"{record.policy}: {record.reason}, {record.num_pushes} pushes, "
+                          f"{record.num_replans} replans (red x)")
+    ax.legend(loc="upper right", fontsize=8)
+    _save(fig, path)
+
+
+def save_gif(frames, path, fps: int = 4):
+    """Write RGB frames (list of (H, W, 3) uint8) as an animated GIF."""
+    from PIL import Image
+
+    if not frames:
+        raise PokeplanError("no frames to record")
+    images = [Image.fromarray(f) for f in frames]
+    try:
+        images[0].save(path, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
+    except OSError as exc:
+        raise PokeplanError(f"cannot write {path}: {exc}") from None

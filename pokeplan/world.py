@@ -412,6 +412,14 @@ class PushWorld:
             max_penetration=max_penetration,
         )
 
+    def render(self, width: int = 480, height: int = 360) -> np.ndarray:
+        """A top-down-ish RGB image (height, width, 3) uint8 from a fixed camera over the table."""
+        p, c = self.p, self.client
+        view = p.computeViewMatrix([0.0, -0.45, 0.75], [0.0, 0.0, 0.0], [0, 0, 1], physicsClientId=c)
+        proj = p.computeProjectionMatrixFOV(60, width / height, 0.05, 3.0, physicsClientId=c)
+        img = p.getCameraImage(width, height, view, proj, renderer=p.ER_TINY_RENDERER, physicsClientId=c)
+        return np.asarray(img[2], dtype=np.uint8).reshape(height, width, 4)[..., :3]
+
     # --- lifetime -----------------------------------------------------------------
     def close(self):
         if self.client is not None and self.client >= 0:

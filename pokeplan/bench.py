@@ -1,0 +1,261 @@
+"""Benchmarks in simulation: one closed-loop run, and Push-Net's protocol (Tables I-III).
+
+Push-Net's protocol (Li, Hsu and Lee, section V-A): the object starts at the
+table centre with a random orientation; re-positioning goals move it by
+dx, dy ~ U(-0.3, 0.3) m, re-orientation goals turn it by U(-90, 90) degrees,
+"both" does both at once; a trial succeeds when the object is within 5 cm
+(re-positioning) and 10 degrees (re-orientation) of the goal within 25 pushes.
+Every policy gets the same seeded goals. Also: a tight tolerance (1 cm, 5
+degrees) and the obstacle scenes of the planner benchmark.
+
+Objects are given as ``NAME`` (simulate NAME with the shipped model NAME) or
+``NAME:MODEL`` (simulate NAME, plan with MODEL: a centre of mass the model
+has not seen).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import multiprocessing as mp
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from . import se2
+from .errors import PokeplanError
+from .execute import ExecutionOptions, Executor, RunRecord, SimulatedWorld
+from .objects import load_object
+from .scene import Scene, load_scene
+
+__all__ = ["simulate_run", "Trial", "make_trials", "run_trial", "run_bench", "tables", "TOLERANCES",
+           "SCENE_QUERIES", "DEFAULT_OBJECTS", "POLICIES"]
+
+POLICIES = ("kayser", "grp")
+TOLERANCES = {"pushnet": (0.05, math.radians(10)), "tight": (0.01, math.radians(5))}
+SCENE_QUERIES = {
+    "wall_gap": ((-0.25, 0.0, 0.0), (0.25, 0.0, 0.0)),
+    "u_trap": ((0.0, 0.0, 0.0), (0.3, 0.0, 0.0)),
+    "clutter": ((-0.3, -0.2, 0.0), (0.3, 0.2, math.pi / 2)),
+}
+DEFAULT_OBJECTS = ("box_uniform", "box_biased", "triangle", "hexagon", "pentagon_biased",
+                   "box_biased:box_uniform", "box_corner:box_uniform")
+
+
+def _success_tolerance(task: str, tol: tuple[float, float]) -> tuple[float, float]:
+    """The region that counts as success: a task that ignores a dimension accepts any value of it."""
+    if task == "reposition":
+        return tol[0], math.pi
+    if task == "reorient":
+        return 1.0, tol[1]
+    return tol
+
+
+def _planner_tolerance(task: str, tol: tuple[float, float]) -> tuple[float, float]:
+    """Plan into a region tighter than the success region, so execution noise at its edge still succeeds."""
+    p, a = min(0.02, tol[0] * 0.6), min(0.1, tol[1] * 0.6)
+    if task == "reposition":
+        return p, math.pi
+    if task == "reorient":
+        return 0.25, a
+    return p, a
+
+
+def simulate_run(goal, start=(0.0, 0.0, 0.0), object_name: str | None = None, model="box_uniform",
+                 scene: Scene | None = None, policy: str = "kayser", task: str = "both", seed: int = 0,
+                 success_tolerance: tuple[float, float] | None = None,
+                 plan_tolerance: tuple[float, float] | None = None,
+                 options: ExecutionOptions | None = None, gui: bool = False,
+                 on_frame: Callable[[np.ndarray], None] | None = None, planner_options: dict | None = None) -> RunRecord:
+    """One closed-loop run in PyBullet.
+
+    Args:
+        goal, start: world poses (3,). object_name: the simulated object (default: the model's).
+        model: forward model (name, path or ForwardModel) for the Kayser policy.
+        policy: "kayser" (plan, follow, replan on deviation) or "grp".
+        task: for GRP, which dimensions it works on. on_frame: receives an RGB frame after each push.
+    Raises PokeplanError for a start pose in collision or an object the model's footprint does not fit.
+    """
+    from .collision import CollisionChecker
+    from .model import load_model
+    from .objects import ObjectSpec
+    from .planner import Planner
+    from .policies import GreedyReactivePolicy, run_policy
+    from .world import PushWorld
+
+    if policy not in POLICIES:
+        raise PokeplanError(f"unknown policy {policy!r}; choose one of {', '.join(POLICIES)}")
+    scene = scene or Scene()
+    fm = load_model(model)
+    spec = load_object(object_name) if object_name else ObjectSpec.from_dict(fm.object_spec)
+    options = options or ExecutionOptions()
+    why = CollisionChecker(scene, spec).why_invalid(np.asarray(start, float))
+    if why:
+        raise PokeplanError(f"the start pose {tuple(round(float(v), 3) for v in start)} is invalid in the "
+                            f"simulated world: {why}")
+    pt = plan_tolerance or (0.02, 0.1)
+    with PushWorld(spec, gui=gui, start_pose=start) as world:
+        world.add_scene(scene)
+
+        def disturb(w, i):
+            if on_frame is not None:
+                on_frame(w.render())
+
+        sim = SimulatedWorld(world, disturb)
+        if on_frame is not None:
+            on_frame(world.render())
+        if policy == "kayser":
+            planner = Planner(fm, scene, position_tolerance=pt[0], orientation_tolerance=pt[1],
+                              **(planner_options or {}))
+            if not np.allclose(planner.spec.contour.vertices, spec.contour.vertices, atol=1e-6):
+                raise PokeplanError(f"model for {fm.object_name!r} has another footprint than object {spec.name!r}")
+            ex = Executor(planner, sim.observe, sim.execute,
+                          ExecutionOptions(**{**asdict(options), "success_tolerance": success_tolerance or pt}))
+            return ex.run(goal, seed=seed)
+        tol = success_tolerance or pt
+        region_goal = np.asarray(goal, float)
+
+        def success(p):
+            return (math.hypot(p[0] - region_goal[0], p[1] - region_goal[1]) <= tol[0]
+                    and abs(float(se2.angle_difference(p[2], region_goal[2]))) <= tol[1])
+
+        grp = GreedyReactivePolicy(spec, task, position_tolerance=min(tol[0], 0.05))
+        return run_policy(grp, sim.observe, sim.execute, goal, success, options.max_pushes, seed)
+
+
+# --- the protocol -------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Trial:
+    """One benchmark trial: the same for every policy."""
+
+    task: str  # reposition | reorient | both | scene:NAME
+    object: str  # NAME or NAME:MODEL
+    tolerance: str  # pushnet | tight
+    index: int
+    start: tuple[float, float, float]
+    goal: tuple[float, float, float]
+
+    @property
+    def key(self) -> str:
+        return f"{self.task}|{self.object}|{self.tolerance}|{self.index}"
+
+
+def make_trials(tasks, objects, n_trials: int, seed: int = 0, tolerances=("pushnet",), scenes=()) -> list[Trial]:
+    """Seeded trials; the goals depend on (seed, task, index) only, never on the object or policy."""
+    out = []
+    for task in tasks:
+        if task not in ("reposition", "reorient", "both"):
+            raise PokeplanError(f"unknown task {task!r}; choose reposition, reorient, both")
+        rng = np.random.default_rng([seed, ("reposition", "reorient", "both").index(task)])
+        draws = [(rng.uniform(-math.pi, math.pi), rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3),
+                  rng.uniform(-math.pi / 2, math.pi / 2)) for _ in range(n_trials)]
+        for obj in objects:
+            for tol in tolerances:
+                for i, (th, dx, dy, dth) in enumerate(draws):
+                    gx, gy = (dx, dy) if task != "reorient" else (0.0, 0.0)
+                    gth = th + (dth if task != "reposition" else 0.0)
+                    out.append(Trial(task, obj, tol, i, (0.0, 0.0, th), (gx, gy, float(se2.wrap_angle(gth)))))
+    for name in scenes:
+        s, g = SCENE_QUERIES[name]
+        for obj in objects:
+            out += [Trial(f"scene:{name}", obj, "pushnet", i, s, g) for i in range(n_trials)]
+    return out
+
+
+def run_trial(args) -> dict:
+    """Run one (trial, policy) pair; returns a JSON-able row."""
+    trial, policy, max_pushes = args
+    obj, _, model = trial.object.partition(":")
+    model = model or obj
+    tol = TOLERANCES[trial.tolerance]
+    if trial.task.startswith("scene:"):
+        scene, task = load_scene(trial.task.split(":", 1)[1]), "both"
+    else:
+        scene, task = None, trial.task
+    try:
+        rec = simulate_run(trial.goal, trial.start, obj, model, scene, policy, task, seed=trial.index,
+                           success_tolerance=_success_tolerance(task, tol),
+                           plan_tolerance=_planner_tolerance(task, tol),
+                           options=ExecutionOptions(max_pushes=max_pushes))
+        row = {"success": rec.success, "reason": rec.reason, "pushes": rec.num_pushes, "replans": rec.num_replans,
+               "time_s": rec.time_s, "final_pose": rec.final_pose.tolist()}
+    except PokeplanError as exc:
+        row = {"success": False, "reason": "error", "pushes": 0, "replans": 0, "time_s": 0.0, "error": str(exc)}
+    return {"key": trial.key, "policy": policy, **asdict(trial), **row}
+
+
+def run_bench(trials, policies, out: Path | None = None, workers: int = 2, max_pushes: int = 25,
+              progress: Callable[[dict], None] | None = None) -> list[dict]:
+    """Run every (trial, policy), in parallel, appending rows to ``out`` (JSON lines).
+
+    An existing ``out`` is resumed: rows already there are not run again.
+    """
+    done: dict[tuple[str, str], dict] = {}
+    if out is not None and Path(out).exists():
+        for line in Path(out).read_text().splitlines():
+            try:
+                r = json.loads(line)
+                done[(r["key"], r["policy"])] = r
+            except (json.JSONDecodeError, KeyError):
+                continue  # a line cut by an interrupted run
+    jobs = [(t, p, max_pushes) for t in trials for p in policies if (t.key, p) not in done]
+    rows = [done[(t.key, p)] for t in trials for p in policies if (t.key, p) in done]
+    fh = open(out, "a") if out is not None else None
+    try:
+        if workers <= 1:
+            results = map(run_trial, jobs)
+            pool = None
+        else:
+            pool = mp.get_context("spawn").Pool(workers)
+            results = pool.imap_unordered(run_trial, jobs)
+        for r in results:
+            rows.append(r)
+            if fh is not None:
+                fh.write(json.dumps(r) + "\n")
+                fh.flush()
+            if progress is not None:
+                progress(r)
+        if pool is not None:
+            pool.close()
+            pool.join()
+    finally:
+        if fh is not None:
+            fh.close()
+    return rows
+
+
+def tables(rows) -> str:
+    """Markdown tables like Push-Net's Tables I-III: success rate / mean ± std pushes (successful trials)."""
+    groups: dict[tuple[str, str], dict[str, dict[str, list]]] = {}
+    for r in rows:
+        groups.setdefault((r["task"], r["tolerance"]), {}).setdefault(r["object"], {}).setdefault(
+            r["policy"], []).append(r)
+    policies = sorted({r["policy"] for r in rows}, key=lambda p: (p != "kayser", p))
+    out = []
+    for (task, tol), objs in sorted(groups.items()):
+        t = TOLERANCES[tol]
+        out.append(f"### {task}, tolerance ±{t[0] * 100:g} cm / ±{math.degrees(t[1]):g}°\n")
+        out.append("| object | " + " | ".join(policies) + " |")
+        out.append("| --- |" + " --- |" * len(policies))
+        totals = {p: [] for p in policies}
+        for obj, by_policy in sorted(objs.items()):
+            cells = []
+            for p in policies:
+                rs = by_policy.get(p, [])
+                totals[p] += rs
+                cells.append(_cell(rs))
+            out.append(f"| {obj} | " + " | ".join(cells) + " |")
+        out.append("| **all** | " + " | ".join(_cell(totals[p]) for p in policies) + " |\n")
+    return "\n".join(out)
+
+
+def _cell(rs) -> str:
+    if not rs:
+        return "—"
+    ok = [r["pushes"] for r in rs if r["success"]]
+    rate = 100.0 * len(ok) / len(rs)
+    if not ok:
+        return f"{rate:.1f}% (n={len(rs)})"
+    return f"{rate:.1f}% / {np.mean(ok):.2f} ± {np.std(ok):.2f} (n={len(rs)})"
