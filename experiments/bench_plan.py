@@ -92,23 +92,36 @@ def speedups(rows, base="kayser"):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--planners", default="kayser,rrt,sst")
+    ap.add_argument("--planners", default="kayser,rrt,kpiece,est")
     ap.add_argument("--time-limit", type=float, default=10.0)
     ap.add_argument("--free", type=int, default=40)
     ap.add_argument("--per-scene", type=int, default=5)
     ap.add_argument("--model", default="box_uniform")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--rows", default="results/bench_plan_rows.jsonl", help="rows as they finish (resumable)")
     ap.add_argument("--json", default=None, help="write all rows and the summary here")
     args = ap.parse_args()
     qs = queries(args.free, args.per_scene)
     jobs = [(p, sc, s, g, seed, args.time_limit, args.model) for p in args.planners.split(",") for sc, s, g, seed in qs]
-    print(f"{len(qs)} queries x {len(args.planners.split(','))} planners, {args.time_limit} s limit", flush=True)
-    with mp.get_context("spawn").Pool(args.workers) as pool:
-        rows = []
-        for i, r in enumerate(pool.imap(run_one, jobs)):
+    rows_path = Path(args.rows)
+    rows_path.parent.mkdir(parents=True, exist_ok=True)
+    rows, done = [], set()
+    if rows_path.exists():
+        for line in rows_path.read_text().splitlines():
+            r = json.loads(line)
+            if r["planner"] in args.planners.split(","):
+                rows.append(r)
+                done.add((r["planner"], r["scene"], r["seed"], tuple(r["goal"])))
+    todo = [j for j in jobs if (j[0], j[1], j[4], tuple(j[3])) not in done]
+    print(f"{len(qs)} queries x {len(args.planners.split(','))} planners, {args.time_limit} s limit; "
+          f"{len(todo)} to run", flush=True)
+    with mp.get_context("spawn").Pool(args.workers) as pool, open(rows_path, "a") as fh:
+        for i, r in enumerate(pool.imap(run_one, todo)):
             rows.append(r)
+            fh.write(json.dumps(r) + "\n")
+            fh.flush()
             if (i + 1) % 20 == 0:
-                print(f"  {i + 1}/{len(jobs)}", flush=True)
+                print(f"  {i + 1}/{len(todo)}", flush=True)
     summary = summarise(rows)
     print(f"| scene | planner | solved | median time (s) | p90 time (s) | mean pushes |")
     print("| --- | --- | --- | --- | --- | --- |")

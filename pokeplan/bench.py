@@ -142,8 +142,13 @@ class Trial:
         return f"{self.task}|{self.object}|{self.tolerance}|{self.index}"
 
 
-def make_trials(tasks, objects, n_trials: int, seed: int = 0, tolerances=("pushnet",), scenes=()) -> list[Trial]:
-    """Seeded trials; the goals depend on (seed, task, index) only, never on the object or policy."""
+def make_trials(tasks, objects, n_trials: int, seed: int = 0, tolerances=("pushnet",), scenes=(),
+                scene_objects=("box_uniform",)) -> list[Trial]:
+    """Seeded trials; the goals depend on (seed, task, index) only, never on the object or policy.
+
+    Scene trials use the fixed queries of the planner benchmark for each of ``scene_objects``,
+    with the trial index as the planner seed.
+    """
     out = []
     for task in tasks:
         if task not in ("reposition", "reorient", "both"):
@@ -159,7 +164,7 @@ def make_trials(tasks, objects, n_trials: int, seed: int = 0, tolerances=("pushn
                     out.append(Trial(task, obj, tol, i, (0.0, 0.0, th), (gx, gy, float(se2.wrap_angle(gth)))))
     for name in scenes:
         s, g = SCENE_QUERIES[name]
-        for obj in objects:
+        for obj in scene_objects:
             out += [Trial(f"scene:{name}", obj, "pushnet", i, s, g) for i in range(n_trials)]
     return out
 

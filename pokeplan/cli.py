@@ -380,7 +380,7 @@ def _plan_table(plan) -> str:
               help="Shipped model name or a .safetensors file.")
 @click.option("--scene", type=click.Path(), default=None, help="Scene TOML [default: empty 1.0 x 0.8 m table].")
 @click.option("--planner", "planner_name", default="kayser", show_default=True,
-              help="kayser, or OMPL's rrt, sst, kpiece, est, pdst.")
+              help="kayser, or OMPL's rrt, kpiece, est (sst, pdst: not constructible in ompl 2.0.1).")
 @click.option("--time-limit", default=10.0, show_default=True, type=float, help="Seconds.")
 @click.option("--max-iterations", default=None, type=int, help="Iteration budget (reproducible plans).")
 @click.option("--seed", default=0, show_default=True, type=int)
@@ -485,6 +485,7 @@ def run_cmd(goal, start, object_name, model_name, scene, policy, seed, max_pushe
 @click.option("--policies", default="kayser,grp", show_default=True)
 @click.option("--trials", default=20, show_default=True, type=int, help="Trials per task and object.")
 @click.option("--scenes", default="", help="Obstacle scenes too: wall_gap,u_trap,clutter.")
+@click.option("--scene-objects", default="box_uniform", show_default=True, help="Objects for the scene trials.")
 @click.option("--tight", is_flag=True, help="Also score at the tight tolerance (±1 cm, ±5°).")
 @click.option("--seed", default=0, show_default=True, type=int)
 @click.option("--workers", default=2, show_default=True, type=int)
@@ -492,7 +493,7 @@ def run_cmd(goal, start, object_name, model_name, scene, policy, seed, max_pushe
               help="Directory for rows.jsonl (resumable) and tables.md.")
 @click.option("--quick", is_flag=True, help="A smoke-test size: 2 trials, two objects.")
 @click.option("--json", "as_json", is_flag=True, help="Print all rows as JSON.")
-def bench(tasks, objects, policies, trials, scenes, tight, seed, workers, out, quick, as_json):
+def bench(tasks, objects, policies, trials, scenes, scene_objects, tight, seed, workers, out, quick, as_json):
     """Push-Net's protocol (Tables I-III) for the Kayser planner and GRP, in PyBullet."""
     from tqdm import tqdm
 
@@ -520,7 +521,8 @@ def bench(tasks, objects, policies, trials, scenes, tight, seed, workers, out, q
         load_object(name)
         load_model(model or name)
     tols = ("pushnet", "tight") if tight else ("pushnet",)
-    trial_list = bm.make_trials(task_list, obj_list, trials, seed, tols, scene_list)
+    trial_list = bm.make_trials(task_list, obj_list, trials, seed, tols, scene_list,
+                                [o for o in scene_objects.split(",") if o])
     out_dir = Path(out)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)

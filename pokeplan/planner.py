@@ -11,9 +11,10 @@ Planners:
              subclass): goal-biased target, nearest node under an SE(2)
              distance, k candidate pushes scored in one batched model call,
              preferring contacts near the node's incoming contact.
-    rrt, sst, kpiece, est, pdst
+    rrt, kpiece, est
              OMPL's own control planners with a Python state propagator that
-             calls the model once per control.
+             calls the model once per control (SST and PDST have no Python
+             constructor in OMPL 2.0.1's bindings).
 
 All OMPL-specific code lives in this module; :meth:`Planner.plan` returns a
 :class:`Plan` of NumPy arrays.
@@ -37,7 +38,9 @@ from .scene import Scene
 
 __all__ = ["GoalRegion", "PlannerOptions", "Plan", "Planner", "PlanningError", "STOCK_PLANNERS", "PLANNERS"]
 
-STOCK_PLANNERS = ("rrt", "sst", "kpiece", "est", "pdst")
+STOCK_PLANNERS = ("rrt", "kpiece", "est")
+# OMPL 2.0.1's Python bindings declare these classes without a constructor
+UNAVAILABLE_PLANNERS = ("sst", "pdst")
 PLANNERS = ("kayser", *STOCK_PLANNERS)
 
 
@@ -368,13 +371,16 @@ class Planner:
     Args:
         model: a ForwardModel, or a shipped name / file path.
         scene: the workspace and obstacles (default: the empty default table).
-        planner: "kayser" (default) or one of OMPL's "rrt", "sst", "kpiece", "est", "pdst".
+        planner: "kayser" (default) or one of OMPL's "rrt", "kpiece", "est".
         **options: fields of :class:`PlannerOptions`.
 
     The instance holds no OMPL state between calls, so use one instance per thread.
     """
 
     def __init__(self, model, scene: Scene | None = None, planner: str = "kayser", **options):
+        if planner in UNAVAILABLE_PLANNERS:
+            raise PlanningError(f"OMPL's {planner.upper()} cannot be built from Python with the installed ompl "
+                                f"(its bindings define no constructor); choose one of {', '.join(PLANNERS)}")
         if planner not in PLANNERS:
             raise PlanningError(f"unknown planner {planner!r}; choose one of {', '.join(PLANNERS)}")
         self.model = load_model(model)
@@ -485,8 +491,7 @@ class Planner:
         if self.planner_name == "kayser":
             planner = _make_kayser_class(ob, oc)(si, problem, rng)
         else:
-            planner = {"rrt": oc.RRT, "sst": oc.SST, "kpiece": oc.KPIECE1, "est": oc.EST,
-                       "pdst": oc.PDST}[self.planner_name](si)
+            planner = {"rrt": oc.RRT, "kpiece": oc.KPIECE1, "est": oc.EST}[self.planner_name](si)
         planner.setProblemDefinition(pdef)
         planner.setup()
         iters = self.options.max_iterations

@@ -154,6 +154,8 @@ def test_bad_queries(model):
         planner.plan((-0.25, 0, 0), (0.25, 0, 0), time_limit=0)
     with pytest.raises(PlanningError, match="unknown planner"):
         Planner(model, planner="astar")
+    with pytest.raises(PlanningError, match="SST cannot be built from Python"):
+        Planner(model, planner="sst")
 
 
 PLAN_SCHEMA = {

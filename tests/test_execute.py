@@ -1,0 +1,151 @@
+"""Closed-loop execution, GRP and the benchmark, in a real PyBullet world."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from pokeplan import se2
+from pokeplan.bench import make_trials, simulate_run, tables
+from pokeplan.cli import main
+from pokeplan.errors import PokeplanError
+from pokeplan.execute import ExecutionOptions, Executor, ObjectLost, SimulatedWorld
+from pokeplan.model import load_model
+from pokeplan.objects import ObjectSpec, load_object
+from pokeplan.planner import Planner
+from pokeplan.policies import GreedyReactivePolicy, run_policy
+from pokeplan.world import PushWorld
+
+
+@pytest.fixture(scope="module")
+def model():
+    return load_model("box_uniform")
+
+
+class ScriptedRobot:
+    """A fake robot whose object moves exactly as the model predicts (the executor is under test)."""
+
+    def __init__(self, model, start, lose_at=None):
+        self.model = model
+        self.spec = ObjectSpec.from_dict(model.object_spec)
+        self.pose = np.asarray(start, float)
+        self.pushes = []
+        self.lose_at = lose_at
+
+    def observe(self):
+        return self.pose.copy()
+
+    def execute(self, push):
+        self.pushes.append(push)
+        if self.lose_at is not None and len(self.pushes) > self.lose_at:
+            raise ObjectLost("the object fell off")
+        self.pose = se2.compose(self.pose, self.model.predict(self.spec.features(push.control[None]))[0])
+
+
+def test_executor_issues_the_plans_pushes_in_order(model):
+    robot = ScriptedRobot(model, (0, 0, 0))
+    planner = Planner(model)
+    rec = Executor(planner, robot.observe, robot.execute).run((0.2, 0.1, 0.6), seed=3)
+    assert rec.success and rec.reason == "goal_reached" and rec.num_replans == 0
+    plan = rec.plans[0]
+    assert len(rec.plans) == 1 and rec.num_pushes == plan.num_pushes
+    assert np.allclose([p.control for p in robot.pushes], plan.controls)
+    assert np.allclose([s.observed_pose for s in rec.steps], plan.poses[1:], atol=1e-9)
+    # the world-frame pushes it hands over are those of the plan
+    assert np.allclose([p.prepush_world for p in robot.pushes], plan.prepush_world, atol=1e-9)
+
+
+def test_executor_reports_a_lost_object(model):
+    robot = ScriptedRobot(model, (0, 0, 0), lose_at=1)
+    rec = Executor(Planner(model), robot.observe, robot.execute).run((0.25, 0.0, 0.0))
+    assert not rec.success and rec.reason == "object_lost" and "fell off" in rec.message
+    assert rec.num_pushes == 2
+
+
+def test_closed_loop_reaches_an_easy_goal():
+    rec = simulate_run((0.15, 0.05, 0.3), seed=0)
+    assert rec.success and rec.num_pushes <= 25
+    final = rec.final_pose
+    assert math.hypot(final[0] - 0.15, final[1] - 0.05) <= 0.02
+    assert abs(se2.angle_difference(final[2], 0.3)) <= 0.1
+    d = rec.to_dict()
+    json.dumps(d)
+    assert d["num_pushes"] == len(d["steps"]) and set(d["steps"][0]) >= {"push", "planned_pose", "observed_pose",
+                                                                         "replanned", "why"}
+
+
+def test_replans_only_when_disturbed(model):
+    spec = load_object("box_uniform")
+    planner = Planner(model)
+    for disturbed in (False, True):
+        with PushWorld(spec) as world:
+            def shove(w, i):
+                if disturbed and i == 0:  # an external 4 cm shift between the first and second push
+                    p = w.observe()
+                    w.reset_object((p[0], p[1] + 0.04, p[2]))
+
+            sim = SimulatedWorld(world, shove)
+            rec = Executor(planner, sim.observe, sim.execute).run((0.06, 0.0, 0.0), seed=0)
+        assert rec.success
+        if disturbed:
+            assert rec.steps[0].replanned and "from the plan" in rec.steps[0].why
+        else:
+            assert rec.num_replans == 0
+
+
+def test_grp_reaches_a_straight_repositioning_goal():
+    spec = load_object("box_uniform")
+    goal = np.array([0.2, 0.0, 0.0])
+    with PushWorld(spec) as world:
+        sim = SimulatedWorld(world)
+        rec = run_policy(GreedyReactivePolicy(spec, "reposition"), sim.observe, sim.execute, goal,
+                         lambda p: math.hypot(p[0] - 0.2, p[1]) <= 0.05)
+    assert rec.success and 4 <= rec.num_pushes <= 12
+
+
+def test_bad_runs():
+    with pytest.raises(PokeplanError, match="start pose .* invalid in the simulated world"):
+        from pokeplan.scene import load_scene
+
+        simulate_run((0.25, 0, 0), start=(0.0, -0.2, 0.0), scene=load_scene("wall_gap"))
+    with pytest.raises(PokeplanError, match="push budget"):
+        ExecutionOptions(max_pushes=0)
+    res = CliRunner().invoke(main, ["run", "--goal", "0.2,0,0", "--max-pushes", "0"])
+    assert res.exit_code == 2 and "push budget" in res.output
+
+
+def test_cli_run_json_plot(tmp_path):
+    res = CliRunner().invoke(main, ["run", "--goal", "0.1,0.05,0.2", "--json", "--plot", str(tmp_path / "r.png"),
+                                    "--record", str(tmp_path / "r.gif")])
+    assert res.exit_code == 0, res.output
+    d = json.loads(res.output)
+    assert d["success"] and d["reason"] == "goal_reached"
+    for key in ("start", "goal", "final_pose", "num_pushes", "num_replans", "time_s", "seed", "steps"):
+        assert key in d
+    assert (tmp_path / "r.png").exists() and (tmp_path / "r.gif").exists()
+
+
+def test_trials_share_goals_across_objects():
+    t = make_trials(["reposition", "reorient"], ["box_uniform", "hexagon"], 3, seed=1)
+    a = [x for x in t if x.object == "box_uniform"]
+    b = [x for x in t if x.object == "hexagon"]
+    assert [x.goal for x in a] == [x.goal for x in b]
+    rep = [x for x in a if x.task == "reposition"]
+    assert all(abs(x.goal[0]) <= 0.3 and abs(x.goal[1]) <= 0.3 and x.goal[2] == x.start[2] for x in rep)
+    ori = [x for x in a if x.task == "reorient"]
+    assert all(x.goal[:2] == (0.0, 0.0) for x in ori)
+
+
+def test_cli_bench_quick_writes_tables_and_resumes(tmp_path):
+    args = ["bench", "--quick", "--tasks", "reposition", "--workers", "1", "--out", str(tmp_path)]
+    res = CliRunner().invoke(main, args)
+    assert res.exit_code == 0, res.output
+    rows = (tmp_path / "rows.jsonl").read_text().splitlines()
+    assert len(rows) == 2 * 2 * 2  # objects x trials x policies
+    text = (tmp_path / "tables.md").read_text()
+    assert "reposition" in text and "kayser" in text and "grp" in text
+    res = CliRunner().invoke(main, args)  # resume: nothing left to run
+    assert res.exit_code == 0 and len((tmp_path / "rows.jsonl").read_text().splitlines()) == 8
+    assert "**all**" in tables([json.loads(r) for r in rows])
