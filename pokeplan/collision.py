@@ -221,10 +221,13 @@ class CollisionChecker:
         """True if the push ``control`` (s, beta, d) from ``pose`` to ``next_pose`` is collision-free:
         every interpolated object pose is valid and so is the pusher's path from its pre-push
         point to the end of its stroke (computed at ``pose``)."""
-        if not self.poses_valid(self.interpolate(pose, next_pose)).all():
-            return False
         st = self.spec.stroke(pose, np.atleast_2d(control), self.pusher_radius, self.clearance)
-        return self.sweep_valid(st.prepush[0], st.end[0])
+        return self.push_path_valid(pose, next_pose, st.prepush[0], st.end[0])
+
+    def push_path_valid(self, pose, next_pose, prepush, end) -> bool:
+        """:meth:`push_valid` for a stroke already computed (world pre-push and end points):
+        the planner computes the strokes of all its candidates in one call."""
+        return self.sweep_valid(prepush, end) and bool(self.poses_valid(self.interpolate(pose, next_pose)[1:]).all())
 
     def why_invalid(self, pose) -> str | None:
         """A sentence saying why the object cannot be at ``pose``, or None if it can."""

@@ -315,8 +315,10 @@ def _make_kayser_class(ob, oc):
                 # cheap filter first (end poses), then full push checks for the best few
                 ok = pr.checker.poses_valid(nxt)
                 order = [i for i in np.argsort(score, kind="stable") if ok[i]][:o.max_push_checks]
-                for i in order:
-                    if pr.checker.push_valid(pose, cand[i], nxt[i]):
+                if order:
+                    st = pr.spec.stroke(pose, cand[order], o.pusher_radius, o.clearance)
+                for j, i in enumerate(order):
+                    if pr.checker.push_path_valid(pose, nxt[i], st.prepush[j], st.end[j]):
                         idx = self._add(nxt[i], node, cand[i])
                         if pr.goal.contains(nxt[i:i + 1])[0]:
                             found = idx
