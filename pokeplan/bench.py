@@ -33,7 +33,7 @@ from .scene import Scene, load_scene
 __all__ = ["simulate_run", "Trial", "make_trials", "run_trial", "run_bench", "tables", "TOLERANCES",
            "SCENE_QUERIES", "DEFAULT_OBJECTS", "POLICIES"]
 
-POLICIES = ("kayser", "grp")
+POLICIES = ("kayser", "grp", "pushnet", "kayser_pushnet")
 TOLERANCES = {"pushnet": (0.05, math.radians(10)), "tight": (0.01, math.radians(5))}
 SCENE_QUERIES = {
     "wall_gap": ((-0.25, 0.0, 0.0), (0.25, 0.0, 0.0)),
@@ -68,14 +68,17 @@ def simulate_run(goal, start=(0.0, 0.0, 0.0), object_name: str | None = None, mo
                  success_tolerance: tuple[float, float] | None = None,
                  plan_tolerance: tuple[float, float] | None = None,
                  options: ExecutionOptions | None = None, gui: bool = False,
-                 on_frame: Callable[[np.ndarray], None] | None = None, planner_options: dict | None = None) -> RunRecord:
+                 on_frame: Callable[[np.ndarray], None] | None = None, planner_options: dict | None = None,
+                 pushnet=None) -> RunRecord:
     """One closed-loop run in PyBullet.
 
     Args:
         goal, start: world poses (3,). object_name: the simulated object (default: the model's).
         model: forward model (name, path or ForwardModel) for the Kayser policy.
-        policy: "kayser" (plan, follow, replan on deviation) or "grp".
-        task: for GRP, which dimensions it works on. on_frame: receives an RGB frame after each push.
+        policy: "kayser" (plan, follow, replan on deviation), "grp", "pushnet" (the Push-Net greedy
+            policy) or "kayser_pushnet" (the Kayser planner with Push-Net ranking its candidates).
+        task: for GRP and Push-Net, which dimensions they work on. on_frame: receives an RGB frame
+            after each push. pushnet: a Push-Net file or loaded network for the Push-Net policies.
     Raises PokeplanError for a start pose in collision or an object the model's footprint does not fit.
     """
     from .collision import CollisionChecker
@@ -87,6 +90,13 @@ def simulate_run(goal, start=(0.0, 0.0, 0.0), object_name: str | None = None, mo
 
     if policy not in POLICIES:
         raise PokeplanError(f"unknown policy {policy!r}; choose one of {', '.join(POLICIES)}")
+    net = None
+    if policy in ("pushnet", "kayser_pushnet"):
+        if pushnet is None:
+            raise PokeplanError(f"policy {policy} needs Push-Net weights (--pushnet FILE)")
+        from . import pushnet as pn
+
+        net = pn.load(pushnet) if isinstance(pushnet, (str, Path)) else pushnet
     scene = scene or Scene()
     fm = load_model(model)
     spec = load_object(object_name) if object_name else ObjectSpec.from_dict(fm.object_spec)
@@ -106,9 +116,13 @@ def simulate_run(goal, start=(0.0, 0.0, 0.0), object_name: str | None = None, mo
         sim = SimulatedWorld(world, disturb)
         if on_frame is not None:
             on_frame(world.render())
-        if policy == "kayser":
-            planner = Planner(fm, scene, position_tolerance=pt[0], orientation_tolerance=pt[1],
-                              **(planner_options or {}))
+        if policy in ("kayser", "kayser_pushnet"):
+            extra = dict(planner_options or {})
+            if policy == "kayser_pushnet":
+                from .pushnet.policy import PushNetScorer
+
+                extra["scorer"] = PushNetScorer(net, ObjectSpec.from_dict(fm.object_spec))
+            planner = Planner(fm, scene, position_tolerance=pt[0], orientation_tolerance=pt[1], **extra)
             if not np.allclose(planner.spec.contour.vertices, spec.contour.vertices, atol=1e-6):
                 raise PokeplanError(f"model for {fm.object_name!r} has another footprint than object {spec.name!r}")
             ex = Executor(planner, sim.observe, sim.execute,
@@ -121,8 +135,13 @@ def simulate_run(goal, start=(0.0, 0.0, 0.0), object_name: str | None = None, mo
             return (math.hypot(p[0] - region_goal[0], p[1] - region_goal[1]) <= tol[0]
                     and abs(float(se2.angle_difference(p[2], region_goal[2]))) <= tol[1])
 
-        grp = GreedyReactivePolicy(spec, task, position_tolerance=min(tol[0], 0.05))
-        return run_policy(grp, sim.observe, sim.execute, goal, success, options.max_pushes, seed)
+        if policy == "pushnet":
+            from .pushnet.policy import PushNetPolicy
+
+            reactive = PushNetPolicy(net, spec, task, seed=seed)
+        else:
+            reactive = GreedyReactivePolicy(spec, task, position_tolerance=min(tol[0], 0.05))
+        return run_policy(reactive, sim.observe, sim.execute, goal, success, options.max_pushes, seed)
 
 
 # --- the protocol -------------------------------------------------------------------------------------
@@ -171,7 +190,7 @@ def make_trials(tasks, objects, n_trials: int, seed: int = 0, tolerances=("pushn
 
 def run_trial(args) -> dict:
     """Run one (trial, policy) pair; returns a JSON-able row."""
-    trial, policy, max_pushes = args
+    trial, policy, max_pushes, pushnet = args
     obj, _, model = trial.object.partition(":")
     model = model or obj
     tol = TOLERANCES[trial.tolerance]
@@ -183,7 +202,7 @@ def run_trial(args) -> dict:
         rec = simulate_run(trial.goal, trial.start, obj, model, scene, policy, task, seed=trial.index,
                            success_tolerance=_success_tolerance(task, tol),
                            plan_tolerance=_planner_tolerance(task, tol),
-                           options=ExecutionOptions(max_pushes=max_pushes))
+                           options=ExecutionOptions(max_pushes=max_pushes), pushnet=pushnet)
         row = {"success": rec.success, "reason": rec.reason, "pushes": rec.num_pushes, "replans": rec.num_replans,
                "time_s": rec.time_s, "final_pose": rec.final_pose.tolist()}
     except PokeplanError as exc:
@@ -192,7 +211,7 @@ def run_trial(args) -> dict:
 
 
 def run_bench(trials, policies, out: Path | None = None, workers: int = 2, max_pushes: int = 25,
-              progress: Callable[[dict], None] | None = None) -> list[dict]:
+              progress: Callable[[dict], None] | None = None, pushnet=None) -> list[dict]:
     """Run every (trial, policy), in parallel, appending rows to ``out`` (JSON lines).
 
     An existing ``out`` is resumed: rows already there are not run again.
@@ -205,7 +224,8 @@ def run_bench(trials, policies, out: Path | None = None, workers: int = 2, max_p
                 done[(r["key"], r["policy"])] = r
             except (json.JSONDecodeError, KeyError):
                 continue  # a line cut by an interrupted run
-    jobs = [(t, p, max_pushes) for t in trials for p in policies if (t.key, p) not in done]
+    jobs = [(t, p, max_pushes, None if pushnet is None else str(pushnet))
+            for t in trials for p in policies if (t.key, p) not in done]
     rows = [done[(t.key, p)] for t in trials for p in policies if (t.key, p) in done]
     fh = open(out, "a") if out is not None else None
     try:

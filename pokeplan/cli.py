@@ -373,6 +373,17 @@ def _plan_table(plan) -> str:
     return "\n".join(lines)
 
 
+def _pushnet_scorer(path, model_name):
+    from . import pushnet as pn
+    from .model import load_model
+    from .objects import ObjectSpec
+    from .pushnet.policy import PushNetScorer
+
+    if not path:
+        raise PokeplanError("--scorer pushnet needs --pushnet FILE (a published .pth.tar or a converted model)")
+    return PushNetScorer(pn.load(path), ObjectSpec.from_dict(load_model(model_name).object_spec))
+
+
 @main.command()
 @click.option("--goal", required=True, help="Goal pose x,y,theta (m, m, rad; or e.g. 90deg).")
 @click.option("--start", default="0,0,0", show_default=True, help="Start pose x,y,theta.")
@@ -387,10 +398,14 @@ def _plan_table(plan) -> str:
 @click.option("--k", "k", default=32, show_default=True, type=int, help="Candidate pushes per extension.")
 @click.option("--position-tolerance", default=0.02, show_default=True, type=float, help="Goal region (m).")
 @click.option("--orientation-tolerance", default=0.1, show_default=True, type=float, help="Goal region (rad).")
+@click.option("--scorer", type=click.Choice(["model", "pushnet"]), default="model", show_default=True,
+              help="What ranks the k candidates: the forward model's predicted distance, or Push-Net's SIM.")
+@click.option("--pushnet", "pushnet_path", type=click.Path(), default=None,
+              help="Push-Net weights (.pth.tar or converted) for --scorer pushnet.")
 @click.option("--json", "as_json", is_flag=True, help="Print the plan as JSON.")
 @click.option("--plot", type=click.Path(dir_okay=False), default=None, help="Draw the plan and tree (PNG).")
 def plan(goal, start, model_name, scene, planner_name, time_limit, max_iterations, seed, k, position_tolerance,
-         orientation_tolerance, as_json, plot):
+         orientation_tolerance, scorer, pushnet_path, as_json, plot):
     """Plan a collision-free sequence of pushes from --start to --goal."""
     from .planner import Planner
     from .scene import load_scene
@@ -398,8 +413,11 @@ def plan(goal, start, model_name, scene, planner_name, time_limit, max_iteration
     goal_pose = parse_pose(goal, "--goal")
     start_pose = parse_pose(start, "--start")
     sc = load_scene(scene)
+    extra = {}
+    if scorer == "pushnet":
+        extra["scorer"] = _pushnet_scorer(pushnet_path, model_name)
     planner = Planner(model_name, sc, planner=planner_name, k=k, max_iterations=max_iterations,
-                      position_tolerance=position_tolerance, orientation_tolerance=orientation_tolerance)
+                      position_tolerance=position_tolerance, orientation_tolerance=orientation_tolerance, **extra)
     result = planner.plan(start_pose, goal_pose, time_limit=time_limit, seed=seed)
     if plot:
         from .plots import plot_plan
@@ -420,7 +438,11 @@ def plan(goal, start, model_name, scene, planner_name, time_limit, max_iteration
 @click.option("--object", "object_name", default=None, help="Simulated object [default: the model's].")
 @click.option("--model", "model_name", default="box_uniform", show_default=True, help="Model name or file.")
 @click.option("--scene", type=click.Path(), default=None, help="Scene name or TOML file.")
-@click.option("--policy", type=click.Choice(["kayser", "grp"]), default="kayser", show_default=True)
+@click.option("--policy", type=click.Choice(["kayser", "grp", "pushnet"]), default="kayser", show_default=True)
+@click.option("--scorer", type=click.Choice(["model", "pushnet"]), default="model", show_default=True,
+              help="For --policy kayser: what ranks the planner's candidates.")
+@click.option("--pushnet", "pushnet_path", type=click.Path(), default=None,
+              help="Push-Net weights for --policy pushnet or --scorer pushnet.")
 @click.option("--seed", default=0, show_default=True, type=int)
 @click.option("--max-pushes", default=25, show_default=True, type=int, help="Push budget.")
 @click.option("--position-threshold", default=0.01, show_default=True, type=float, help="Replan beyond (m).")
@@ -432,9 +454,9 @@ def plan(goal, start, model_name, scene, planner_name, time_limit, max_iteration
 @click.option("--plot", type=click.Path(dir_okay=False), default=None, help="Executed over planned (PNG).")
 @click.option("--gui", is_flag=True, help="Show PyBullet's window.")
 @click.option("--record", type=click.Path(dir_okay=False), default=None, help="Save a GIF from PyBullet's camera.")
-def run_cmd(goal, start, object_name, model_name, scene, policy, seed, max_pushes, position_threshold,
-            orientation_threshold, position_tolerance, orientation_tolerance, plan_time_limit, as_json, plot, gui,
-            record):
+def run_cmd(goal, start, object_name, model_name, scene, policy, scorer, pushnet_path, seed, max_pushes,
+            position_threshold, orientation_threshold, position_tolerance, orientation_tolerance, plan_time_limit,
+            as_json, plot, gui, record):
     """Push the simulated object to --goal in closed loop (plan, follow, replan on deviation)."""
     from .bench import simulate_run
     from .execute import ExecutionOptions
@@ -445,9 +467,11 @@ def run_cmd(goal, start, object_name, model_name, scene, policy, seed, max_pushe
     options = ExecutionOptions(position_threshold=position_threshold, orientation_threshold=orientation_threshold,
                                max_pushes=max_pushes, plan_time_limit=plan_time_limit)
     frames = [] if record else None
+    if policy == "kayser" and scorer == "pushnet":
+        policy = "kayser_pushnet"
     rec = simulate_run(goal_pose, start_pose, object_name, model_name, sc, policy, "both", seed,
                        plan_tolerance=(position_tolerance, orientation_tolerance), options=options, gui=gui,
-                       on_frame=frames.append if frames is not None else None)
+                       on_frame=frames.append if frames is not None else None, pushnet=pushnet_path)
     if record:
         from .plots import save_gif
 
@@ -482,7 +506,9 @@ def run_cmd(goal, start, object_name, model_name, scene, policy, seed, max_pushe
 @main.command()
 @click.option("--tasks", default="reposition,reorient,both", show_default=True)
 @click.option("--objects", default=None, help="NAME or NAME:MODEL, comma separated [default: the benchmark set].")
-@click.option("--policies", default="kayser,grp", show_default=True)
+@click.option("--policies", default="kayser,grp", show_default=True,
+              help="kayser, grp, pushnet, kayser_pushnet (the last two need --pushnet).")
+@click.option("--pushnet", "pushnet_path", type=click.Path(), default=None, help="Push-Net weights.")
 @click.option("--trials", default=20, show_default=True, type=int, help="Trials per task and object.")
 @click.option("--scenes", default="", help="Obstacle scenes too: wall_gap,u_trap,clutter.")
 @click.option("--scene-objects", default="box_uniform", show_default=True, help="Objects for the scene trials.")
@@ -493,7 +519,8 @@ def run_cmd(goal, start, object_name, model_name, scene, policy, seed, max_pushe
               help="Directory for rows.jsonl (resumable) and tables.md.")
 @click.option("--quick", is_flag=True, help="A smoke-test size: 2 trials, two objects.")
 @click.option("--json", "as_json", is_flag=True, help="Print all rows as JSON.")
-def bench(tasks, objects, policies, trials, scenes, scene_objects, tight, seed, workers, out, quick, as_json):
+def bench(tasks, objects, policies, pushnet_path, trials, scenes, scene_objects, tight, seed, workers, out, quick,
+          as_json):
     """Push-Net's protocol (Tables I-III) for the Kayser planner and GRP, in PyBullet."""
     from tqdm import tqdm
 
@@ -504,6 +531,12 @@ def bench(tasks, objects, policies, trials, scenes, scene_objects, tight, seed, 
     for p in policy_list:
         if p not in bm.POLICIES:
             raise PokeplanError(f"unknown policy {p!r}; choose from {', '.join(bm.POLICIES)}")
+        if "pushnet" in p and not pushnet_path:
+            raise PokeplanError(f"policy {p} needs --pushnet FILE")
+    if pushnet_path:
+        from . import pushnet as pn
+
+        pn.load(pushnet_path)  # fail fast on a bad or unsafe file
     obj_list = objects.split(",") if objects else list(bm.DEFAULT_OBJECTS)
     scene_list = [s for s in scenes.split(",") if s]
     for s in scene_list:
@@ -531,7 +564,7 @@ def bench(tasks, objects, policies, trials, scenes, scene_objects, tight, seed, 
     bar = tqdm(total=len(trial_list) * len(policy_list), desc="bench", unit="run", file=sys.stderr,
                disable=as_json or None)
     rows = bm.run_bench(trial_list, policy_list, out_dir / "rows.jsonl", workers=workers,
-                        progress=lambda r: bar.update(1))
+                        progress=lambda r: bar.update(1), pushnet=pushnet_path)
     bar.close()
     text = bm.tables(rows)
     (out_dir / "tables.md").write_text(text)
@@ -540,6 +573,23 @@ def bench(tasks, objects, policies, trials, scenes, scene_objects, tight, seed, 
     else:
         click.echo(text)
         click.echo(f"rows: {out_dir / 'rows.jsonl'}; tables: {out_dir / 'tables.md'}")
+
+
+# --- Push-Net ------------------------------------------------------------------------------
+@main.group()
+def pushnet():
+    """Push-Net (Li, Hsu and Lee): import published checkpoints safely, score actions."""
+
+
+@pushnet.command("import")
+@click.argument("checkpoint", type=click.Path())
+@click.option("--out", type=click.Path(dir_okay=False), required=True, help="Converted model (.safetensors).")
+def pushnet_import(checkpoint, out):
+    """Convert a published .pth.tar into the safe format, without running its pickle code."""
+    from . import pushnet as pn
+
+    net = pn.convert(checkpoint, out)
+    click.echo(f"wrote {out}: {net.variant} ({len(net._state_dict)} tensors, from {Path(checkpoint).name})")
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -197,6 +197,9 @@ class Executor:
                 steps.append(Step(push, plan.poses[i + 1].copy(), pose, False, None, time.perf_counter() - te, 0.0))
                 return finish("object_lost", str(exc))
             exec_time = time.perf_counter() - te
+            scorer = self.planner.options.scorer
+            if scorer is not None and hasattr(scorer, "advance"):
+                scorer.advance(pose, plan.controls[i])  # the scorer's memory follows the executed pushes
             pose = np.asarray(self.observe(), float)
             planned = plan.poses[i + 1].copy()
             dp = float(math.hypot(pose[0] - planned[0], pose[1] - planned[1]))

@@ -115,7 +115,10 @@ class PlannerOptions:
     distance used for nearest neighbours and scoring. contact_weight: score
     penalty per meter of contact-point change along the perimeter (the paper
     prefers short arm movements). max_iterations / max_nodes: budgets that
-    make a plan reproducible regardless of machine speed.
+    make a plan reproducible regardless of machine speed. scorer: an object with
+    ``rank(pose, target, controls (k, 3)) -> (k,)`` (lower is better) that ranks
+    the candidates instead of the model's predicted distance, e.g.
+    :class:`pokeplan.pushnet.policy.PushNetScorer`; the model still propagates.
     """
 
     k: int = 32
@@ -130,6 +133,7 @@ class PlannerOptions:
     bounds: PushBounds = field(default_factory=PushBounds)
     pusher_radius: float = 0.01
     clearance: float = 0.005
+    scorer: object = field(default=None, compare=False, repr=False)
 
     def __post_init__(self):
         if self.k <= 0:
@@ -307,7 +311,10 @@ def _make_kayser_class(ob, oc):
                 cand = low + (high - low) * self.rng.random((o.k, 3))
                 cand[:, 0] = np.minimum(cand[:, 0], np.nextafter(1.0, 0.0))
                 nxt = pr.successors(pose, cand)
-                score = se2.distance(nxt, target, w)
+                if o.scorer is not None:
+                    score = np.asarray(o.scorer.rank(pose, target, cand), float)
+                else:
+                    score = se2.distance(nxt, target, w)
                 s_in = self.controls[node, 0]
                 if o.contact_weight > 0 and not math.isnan(s_in):
                     ds = np.abs(cand[:, 0] - s_in)
