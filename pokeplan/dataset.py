@@ -30,6 +30,7 @@ import numpy as np
 
 from . import __version__
 from .errors import DatasetError
+from .files import atomic_write
 from .objects import ObjectSpec
 
 __all__ = ["SCHEMA_VERSION", "Sample", "Dataset", "FEATURE_COLUMNS", "TARGET_COLUMNS"]
@@ -236,13 +237,13 @@ class Dataset:
     def to_csv(self, path):
         """Write every sample as CSV (one header line, one row per sample)."""
         rows = self._conn.execute(f"SELECT id, {', '.join(_NAMES)} FROM samples ORDER BY id")
-        _atomic_write(Path(path), lambda fh: _write_csv(fh, ("id", *_NAMES), rows), text=True)
+        atomic_write(path, lambda fh: _write_csv(fh, ("id", *_NAMES), rows), text=True, error=DatasetError)
 
     def to_npz(self, path):
         """Write :meth:`arrays` plus the object spec (JSON string) as a NumPy .npz."""
         arrays = self.arrays()
         arrays["object_spec"] = np.array(json.dumps(self.spec.to_dict()))
-        _atomic_write(Path(path), lambda fh: np.savez(fh, **arrays), text=False)
+        atomic_write(path, lambda fh: np.savez(fh, **arrays), error=DatasetError)
 
     def close(self):
         if self._conn is not None:
@@ -269,17 +270,3 @@ def _write_csv(fh, header, rows):
     w = csv.writer(fh)
     w.writerow(header)
     w.writerows(rows)
-
-
-def _atomic_write(path: Path, write, text: bool):
-    """Write via a temporary file in the same directory, then rename over ``path``."""
-    if path.is_dir():
-        raise DatasetError(f"{path} is a directory")
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        with open(tmp, "w" if text else "wb", newline="" if text else None) as fh:
-            write(fh)
-        os.replace(tmp, path)
-    except OSError as exc:
-        tmp.unlink(missing_ok=True)
-        raise DatasetError(f"cannot write {path}: {exc.strerror}") from None

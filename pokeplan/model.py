@@ -37,6 +37,7 @@ import numpy as np
 
 from . import __version__, se2
 from .errors import PokeplanError
+from .files import atomic_write
 
 __all__ = [
     "FORMAT_VERSION", "ModelConfig", "Metrics", "ForwardModel", "FitResult", "ModelError",
@@ -242,17 +243,7 @@ class ForwardModel:
         meta = dict(self.meta, format_version=FORMAT_VERSION, config=self.config.to_dict(),
                     layers=len(self.weights))
         blob = st_save(tensors, metadata={_META_KEY: json.dumps(meta, sort_keys=True)})
-        tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-        try:
-            if not path.parent.exists():
-                path.parent.mkdir(parents=True, exist_ok=True)
-            with open(tmp, "wb") as fh:
-                fh.write(blob)
-            os.replace(tmp, path)
-        except OSError as exc:
-            tmp.unlink(missing_ok=True)
-            raise ModelError(f"cannot write model {path}: {exc.strerror}") from None
-        return path
+        return atomic_write(path, lambda fh: fh.write(blob), error=ModelError, what="model")
 
     @classmethod
     def load(cls, path) -> "ForwardModel":

@@ -127,16 +127,32 @@ def plot_fit(result, path, title: str = ""):
     _save(fig, path)
 
 
-def plot_plan(plan, scene, spec: ObjectSpec, path, title: str = ""):
-    """Fig. 2 of Kayser et al.: obstacles, the explored tree (black), the object's footprint
-    along the plan, the goal (green) and the pushes as arrows."""
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(8, 6.5))
+def _draw_scene(ax, scene):
+    """The workspace outline and the obstacles' footprints."""
     x0, x1, y0, y1 = scene.workspace
     ax.plot([x0, x1, x1, x0, x0], [y0, y0, y1, y1, y0], color="0.4", lw=1)
     for o in scene.obstacles:
         fp = np.vstack([o.footprint, o.footprint[:1]])
         ax.fill(fp[:, 0], fp[:, 1], color="0.55", zorder=2)
+
+
+def _finish_table_axes(ax, scene, title):
+    x0, x1, y0, y1 = scene.workspace
+    ax.set_xlim(x0 - 0.02, x1 + 0.02)
+    ax.set_ylim(y0 - 0.02, y1 + 0.02)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(title)
+    ax.legend(loc="upper right", fontsize=8)
+
+
+def plot_plan(plan, scene, spec: ObjectSpec, path, title: str = ""):
+    """Fig. 2 of Kayser et al.: obstacles, the explored tree (black), the object's footprint
+    along the plan, the goal (green) and the pushes as arrows."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(8, 6.5))
+    _draw_scene(ax, scene)
     ts, tp = plan.tree_states, plan.tree_parents
     if len(ts) > 1:
         from matplotlib.collections import LineCollection
@@ -157,14 +173,8 @@ def plot_plan(plan, scene, spec: ObjectSpec, path, title: str = ""):
         ax.annotate("", xy=p0 + u * d, xytext=p0, zorder=5,
                     arrowprops=dict(arrowstyle="->", color="tab:blue", lw=1.3))
     ax.plot(*plan.poses[:, :2].T, color="tab:red", lw=0.8, ls="--", zorder=4)
-    ax.set_xlim(x0 - 0.02, x1 + 0.02)
-    ax.set_ylim(y0 - 0.02, y1 + 0.02)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.set_title(title or f"{plan.planner}: {plan.status}, {plan.num_pushes} pushes, tree {plan.tree_size} nodes, "
-                          f"{plan.planning_time_s:.2f} s")
-    ax.legend(loc="upper right", fontsize=8)
+    _finish_table_axes(ax, scene, title or f"{plan.planner}: {plan.status}, {plan.num_pushes} pushes, tree "
+                                           f"{plan.tree_size} nodes, {plan.planning_time_s:.2f} s")
     _save(fig, path)
 
 
@@ -172,11 +182,7 @@ def plot_run(record, scene, spec: ObjectSpec, path, title: str = ""):
     """The executed trajectory (observed poses, blue) over the plans (dashed), the goal in green."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(8, 6.5))
-    x0, x1, y0, y1 = scene.workspace
-    ax.plot([x0, x1, x1, x0, x0], [y0, y0, y1, y1, y0], color="0.4", lw=1)
-    for o in scene.obstacles:
-        fp = np.vstack([o.footprint, o.footprint[:1]])
-        ax.fill(fp[:, 0], fp[:, 1], color="0.55", zorder=2)
+    _draw_scene(ax, scene)
     for k, plan in enumerate(record.plans):
         ax.plot(*plan.poses[:, :2].T, ls="--", lw=1, color="tab:orange", alpha=0.8, zorder=3,
                 label="plans (first and replans)" if k == 0 else None)
@@ -193,14 +199,8 @@ def plot_run(record, scene, spec: ObjectSpec, path, title: str = ""):
         ax.annotate("", xy=p1, xytext=p0, zorder=6, arrowprops=dict(arrowstyle="->", color="k", lw=0.8))
         if s.replanned:
             ax.plot(*s.observed_pose[:2], "x", color="tab:red", ms=8, mew=2, zorder=6)
-    ax.set_xlim(x0 - 0.02, x1 + 0.02)
-    ax.set_ylim(y0 - 0.02, y1 + 0.02)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.set_title(title or f"{record.policy}: {record.reason}, {record.num_pushes} pushes, "
-                          f"{record.num_replans} replans (red x)")
-    ax.legend(loc="upper right", fontsize=8)
+    _finish_table_axes(ax, scene, title or f"{record.policy}: {record.reason}, {record.num_pushes} pushes, "
+                                           f"{record.num_replans} replans (red x)")
     _save(fig, path)
 
 

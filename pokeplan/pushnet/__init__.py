@@ -21,13 +21,13 @@ one into the project's safe format. pokeplan ships no Push-Net weights
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import PokeplanError
+from ..files import atomic_write
 from .checkpoint import CheckpointError, UnsafeCheckpoint, read_legacy_checkpoint
 
 __all__ = ["load", "PushNet", "ScoreResult", "convert", "UnsafeCheckpoint", "CheckpointError", "MASK_SHAPE"]
@@ -108,15 +108,7 @@ class PushNet:
             raise PokeplanError(f"{path} is a directory; give a file name such as push_net.safetensors")
         meta = dict(self.meta, format_version=FORMAT_VERSION, variant=self.variant)
         blob = st_save(self._state_dict, metadata={_META_KEY: json.dumps(meta, sort_keys=True)})
-        tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-        try:
-            with open(tmp, "wb") as fh:
-                fh.write(blob)
-            os.replace(tmp, path)
-        except OSError as exc:
-            tmp.unlink(missing_ok=True)
-            raise PokeplanError(f"cannot write {path}: {exc.strerror}") from None
-        return path
+        return atomic_write(path, lambda fh: fh.write(blob), what="Push-Net model")
 
 
 def _check_mask(mask, name) -> np.ndarray:
