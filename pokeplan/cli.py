@@ -592,5 +592,66 @@ def pushnet_import(checkpoint, out):
     click.echo(f"wrote {out}: {net.variant} ({len(net._state_dict)} tensors, from {Path(checkpoint).name})")
 
 
+@pushnet.command("collect")
+@click.option("--sequences", default=200, show_default=True, type=int, help="Random objects, one sequence each.")
+@click.option("--steps", default=10, show_default=True, type=int, help="Pushes per sequence.")
+@click.option("--out", type=click.Path(dir_okay=False), required=True, help="Sequence file (.npz).")
+@click.option("--seed", default=0, show_default=True, type=int)
+def pushnet_collect(sequences, steps, out, seed):
+    """Push random polygon and ellipse prisms (random COM) in PyBullet to train Push-Net."""
+    from tqdm import tqdm
+
+    from .pushnet.training import collect
+
+    bar = tqdm(total=sequences, desc="collect", unit="seq", file=sys.stderr)
+    collect(sequences, out, seed=seed, steps=steps, progress=lambda i: bar.update(1))
+    bar.close()
+    click.echo(f"wrote {out}: {sequences} sequences of {steps} pushes")
+
+
+@pushnet.command("train")
+@click.argument("data", type=click.Path())
+@click.option("--out", type=click.Path(dir_okay=False), required=True, help="Trained model (.safetensors).")
+@click.option("--variant", type=click.Choice(["push_net", "push_net_sim", "push_net_nomem"]), default="push_net",
+              show_default=True)
+@click.option("--epochs", default=20, show_default=True, type=int)
+@click.option("--batch", default=8, show_default=True, type=int, help="Sequences per batch.")
+@click.option("--pairs", default=3, show_default=True, type=int, help="Targets paired with each push.")
+@click.option("--lr", default=1e-3, show_default=True, type=float)
+@click.option("--seed", default=0, show_default=True, type=int)
+@click.option("--resume", type=click.Path(), default=None, help="Continue from OUT.ckpt of an earlier run.")
+def pushnet_train(data, out, variant, epochs, batch, pairs, lr, seed, resume):
+    """Train Push-Net with the paper's loss on sequences from `pokeplan pushnet collect`."""
+    from tqdm import tqdm
+
+    from .pushnet.training import TrainConfig, train
+
+    cfg = TrainConfig(variant=variant, epochs=epochs, batch=batch, pairs=pairs, learning_rate=lr, seed=seed)
+    bar = tqdm(total=epochs, desc="train", unit="epoch", file=sys.stderr)
+
+    def progress(epoch, tr, va):
+        bar.update(1)
+        bar.set_postfix(train=f"{tr:.4f}", val=f"{va:.4f}", refresh=False)
+
+    _, history = train(data, out, cfg, resume=resume, progress=progress)
+    bar.close()
+    click.echo(f"wrote {out} ({variant}); last epoch train loss {history[-1][1]:.4f}, validation {history[-1][2]:.4f}")
+
+
+@pushnet.command("evaluate")
+@click.argument("model_path", metavar="MODEL")
+@click.argument("data", type=click.Path())
+@click.option("--json", "as_json", is_flag=True)
+def pushnet_evaluate(model_path, data, as_json):
+    """SIM prediction error of a Push-Net (published or trained) on held-out sequences."""
+    from . import pushnet as pn
+    from .pushnet.training import evaluate_sim
+
+    res = evaluate_sim(pn.load(model_path), data)
+    click.echo(json.dumps(res) if as_json else
+               f"{res['transitions']} paired transitions: SIM mean absolute error {res['sim_mae']:.4f} "
+               f"(pokeplan's labels), Spearman(SIM sum, pose gap) {res['spearman_sim_vs_gap']:.3f}")
+
+
 if __name__ == "__main__":  # pragma: no cover
     main()

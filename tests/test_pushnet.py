@@ -200,3 +200,22 @@ def test_pushnet_scorer_in_the_planner():
     before = scorer.state
     scorer.advance(plan.poses[0], plan.controls[0])
     assert before is None and scorer.state is not None
+
+
+def test_a_tiny_training_run_decreases_the_loss(tmp_path):
+    res = CliRunner().invoke(main, ["pushnet", "collect", "--sequences", "6", "--steps", "4", "--out",
+                                    str(tmp_path / "seq.npz"), "--seed", "1"])
+    assert res.exit_code == 0, res.output
+    from pokeplan.pushnet.training import TrainConfig, evaluate_sim, train
+
+    cfg = TrainConfig(epochs=4, batch=5, pairs=2, learning_rate=3e-3, validation=0.2)
+    net, history = train(tmp_path / "seq.npz", tmp_path / "own.safetensors", cfg)
+    assert history[-1][1] < history[0][1]
+    assert (tmp_path / "own.safetensors.ckpt").exists()
+    again = pushnet.load(tmp_path / "own.safetensors")
+    assert again.variant == "push_net"
+    assert set(evaluate_sim(again, tmp_path / "seq.npz")) == {"transitions", "sim_mae", "spearman_sim_vs_gap"}
+    # resume continues from the checkpoint without repeating epochs
+    more, hist2 = train(tmp_path / "seq.npz", tmp_path / "own.safetensors", TrainConfig(**{**cfg.__dict__, "epochs": 5}),
+                        resume=tmp_path / "own.safetensors.ckpt")
+    assert [h[0] for h in hist2] == [0, 1, 2, 3, 4]

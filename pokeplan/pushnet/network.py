@@ -89,3 +89,30 @@ class PushNetModule(nn.Module):
         sim = torch.sigmoid(self.linear_img_img((fnext - fg).abs()))
         com = torch.sigmoid(self.linear_com_out(hid)) if self.variant == "push_net" else None
         return sim, com, (h, c)
+
+
+def sequence_forward(net: PushNetModule, masks, actions, targets):
+    """Training forward pass over whole push sequences.
+
+    Args:
+        masks: (B, T, 106, 128) current masks in [0, 1].
+        actions: (B, T, 4) executed pixel actions.
+        targets: (B, T, K, 106, 128) K target masks per step.
+    Returns:
+        sim (B, T, K, 3) and com (B, T, 2) (None for the variants without COM). The LSTM state
+        runs along each sequence, starting at zero.
+    """
+    b, t = masks.shape[:2]
+    k = targets.shape[2]
+    f1 = net.cnn(masks.reshape(b * t, 1, *masks.shape[2:])).reshape(b, t, -1)
+    fg = net.cnn(targets.reshape(b * t * k, 1, *targets.shape[3:])).reshape(b, t, k, -1)
+    fa = net.linear_act(actions / net.action_scale)
+    x = net.linear_act_img_curr(torch.cat([f1, fa], dim=2))
+    if net.memory:
+        h, _ = net.lstm(x)
+        fnext = net.linear_fnext_out(h)
+        com = torch.sigmoid(net.linear_com_out(h)) if net.variant == "push_net" else None
+    else:
+        fnext, com = x, None
+    sim = torch.sigmoid(net.linear_img_img((fnext.unsqueeze(2) - fg).abs()))
+    return sim, com

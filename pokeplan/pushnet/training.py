@@ -1,0 +1,275 @@
+"""Training Push-Net on pokeplan's own simulator (Li, Hsu and Lee, sections IV-B and V).
+
+Collect: random objects from the paper's two families (convex polygon prisms
+and ellipse prisms), each with a random centre of mass inside it and a random
+initial orientation, pushed for sequences of 10 Push-Net-style random actions
+in PyBullet. A file (``.npz``) stores per sequence the contour (object frame),
+the COM, the 11 poses and the 10 pixel actions; masks are rendered from them
+at training time, in a view centred on the object's position before each push.
+
+Train: the loss of the paper, ``L = C1 * L_COM + C2 * L_SIM / (1 + C3 * L_COM)``
+(mean squared errors), with target pairing: every executed push is paired with
+``pairs`` target states around its actual outcome, and the SIM label of a pair
+is the per-dimension gap between target and outcome, ``(|dtheta| / (pi / 2),
+|dx| / 0.1 m, |dy| / 0.1 m)`` clipped to [0, 1], ordered (w, x, y) like the
+network's output. The first pair is the actual outcome itself (label 0).
+The COM label is the COM's position in the image, divided by (128, 106).
+Checkpoints (weights and optimizer, plain tensors, read with
+``torch.load(weights_only=True)``) are written every epoch and resume a run.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .. import se2
+from ..errors import PokeplanError
+from ..files import atomic_write
+from ..objects import Contour, ObjectSpec
+from .masks import MaskView, pixel_actions_to_controls, render_mask, sample_actions
+
+__all__ = ["random_object", "collect", "TrainConfig", "train", "evaluate_sim", "SIM_SCALE"]
+
+SIM_SCALE = np.array([math.pi / 2, 0.1, 0.1])  # (w, x, y) label scale: rad, m, m
+
+
+def random_object(rng: np.random.Generator, index: int = 0) -> ObjectSpec:
+    """A random convex polygon prism (3 to 8 sides) or ellipse prism, 3-6 cm across each way,
+    with a centre of mass uniform inside its inner 80 %."""
+    if rng.random() < 0.5:
+        n = int(rng.integers(3, 9))
+        ang = np.sort(rng.uniform(0, 2 * np.pi, n))
+        rad = rng.uniform(0.03, 0.055, n)
+        pts = np.column_stack([rad * np.cos(ang), rad * np.sin(ang)])
+        from scipy.spatial import ConvexHull
+
+        pts = pts[ConvexHull(pts).vertices]
+        kind = "polygon"
+    else:
+        a, b = rng.uniform(0.02, 0.05, 2)
+        t = np.linspace(0, 2 * np.pi, 24, endpoint=False)
+        pts = np.column_stack([a * np.cos(t), b * np.sin(t)])
+        kind = "ellipse"
+    try:
+        contour = Contour(pts - pts.mean(axis=0))
+    except PokeplanError:
+        return random_object(rng, index)
+    from ..objects import _centred
+
+    contour = _centred(contour, "random")
+    while True:
+        com = rng.uniform(contour.vertices.min(axis=0), contour.vertices.max(axis=0)) * 0.8
+        if contour.contains(com[None])[0]:
+            break
+    return ObjectSpec(name=f"random_{kind}_{index}", shape="polygon", contour=contour, height=0.04, mass=0.3,
+                      friction=0.4, com_offset=(float(com[0]), float(com[1])))
+
+
+def collect(sequences: int, out, seed: int = 0, steps: int = 10, scale: float = 0.003,
+            progress: Callable[[int], None] | None = None) -> dict:
+    """Push random objects for ``sequences`` sequences of ``steps`` pushes; write ``out`` (.npz)."""
+    from ..world import PushWorld
+
+    if sequences <= 0 or steps <= 0:
+        raise PokeplanError("need a positive number of sequences and steps")
+    rng = np.random.default_rng(seed)
+    max_v = 24
+    contours = np.full((sequences, max_v, 2), np.nan)
+    coms = np.zeros((sequences, 2))
+    poses = np.zeros((sequences, steps + 1, 3))
+    actions = np.zeros((sequences, steps, 4))
+    for i in range(sequences):
+        spec = random_object(rng, i)
+        contours[i, :len(spec.contour.vertices)] = spec.contour.vertices
+        coms[i] = spec.com_offset
+        with PushWorld(spec, start_pose=(0.0, 0.0, rng.uniform(-np.pi, np.pi))) as world:
+            pose = world.observe()
+            poses[i, 0] = pose
+            for t in range(steps):
+                view = MaskView((float(pose[0]), float(pose[1])), scale)
+                mask = render_mask(spec, pose, view)
+                while True:
+                    a = sample_actions(mask, 1, rng)[0]
+                    c = pixel_actions_to_controls(spec, pose, a[None], view)[0]
+                    if np.isfinite(c[0]) and c[2] > 1e-3:
+                        break
+                res = world.execute(spec.push_at(pose, c, world.config.pusher_radius, world.config.clearance))
+                if not res.ok:  # tipped or lost: put it back where it was and record no motion
+                    world.reset_object(pose)
+                pose = world.observe()
+                actions[i, t] = a
+                poses[i, t + 1] = pose
+        if progress is not None:
+            progress(i)
+    data = {"contours": contours, "coms": coms, "poses": poses, "actions": actions,
+            "meta": np.array(json.dumps({"seed": seed, "steps": steps, "scale": scale, "format": 1}))}
+    atomic_write(out, lambda fh: np.savez_compressed(fh, **data))
+    return data
+
+
+def _load_data(path) -> dict:
+    try:
+        z = np.load(path, allow_pickle=False)
+        d = {k: z[k] for k in ("contours", "coms", "poses", "actions")}
+        d["meta"] = json.loads(str(z["meta"]))
+    except (OSError, KeyError, ValueError) as exc:
+        raise PokeplanError(f"{path} is not a Push-Net sequence file ({exc})") from None
+    return d
+
+
+def _spec_of(contour_row, com) -> ObjectSpec:
+    v = contour_row[np.isfinite(contour_row[:, 0])]
+    return ObjectSpec(name="seq", shape="polygon", contour=Contour(v), height=0.04, mass=0.3, friction=0.4,
+                      com_offset=(float(com[0]), float(com[1])))
+
+
+def build_tensors(data: dict, idx, pairs: int, rng: np.random.Generator, scale: float):
+    """Masks (B, T, 106, 128) uint8, actions (B, T, 4), targets (B, T, K, 106, 128) uint8,
+    SIM labels (B, T, K, 3) and COM labels (B, T, 2) for the sequences ``idx``."""
+    t_steps = data["actions"].shape[1]
+    b = len(idx)
+    masks = np.zeros((b, t_steps, 106, 128), np.uint8)
+    targets = np.zeros((b, t_steps, pairs, 106, 128), np.uint8)
+    sim = np.zeros((b, t_steps, pairs, 3), np.float32)
+    com = np.zeros((b, t_steps, 2), np.float32)
+    for j, i in enumerate(idx):
+        spec = _spec_of(data["contours"][i], data["coms"][i])
+        for t in range(t_steps):
+            pose, nxt = data["poses"][i, t], data["poses"][i, t + 1]
+            view = MaskView((float(pose[0]), float(pose[1])), scale)
+            masks[j, t] = render_mask(spec, pose, view)
+            cpx = view.to_pixels(se2.transform_points(pose, np.array([spec.com_offset])))[0]
+            com[j, t] = (cpx + 0.5) / np.array([128.0, 106.0])
+            for k in range(pairs):
+                if k == 0:
+                    target = nxt
+                else:  # a target near the outcome: the pairing augmentation
+                    target = nxt + np.array([rng.normal(0, 0.02), rng.normal(0, 0.02), rng.normal(0, 0.2)])
+                targets[j, t, k] = render_mask(spec, target, view)
+                gap = np.array([abs(se2.angle_difference(target[2], nxt[2])), abs(target[0] - nxt[0]),
+                                abs(target[1] - nxt[1])])
+                sim[j, t, k] = np.clip(gap / SIM_SCALE, 0, 1)
+    return masks, data["actions"][idx].astype(np.float32), targets, sim, com
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Training settings; ``c1, c2, c3`` weigh the paper's loss."""
+
+    variant: str = "push_net"
+    epochs: int = 20
+    batch: int = 8
+    pairs: int = 3
+    learning_rate: float = 1e-3
+    c1: float = 1.0
+    c2: float = 1.0
+    c3: float = 1.0
+    validation: float = 0.2
+    seed: int = 0
+
+
+def _split(n: int, frac: float, seed: int):
+    perm = np.random.default_rng(seed).permutation(n)
+    n_val = max(1, int(round(frac * n)))
+    return perm[n_val:], perm[:n_val]
+
+
+def train(data_path, out, config: TrainConfig | None = None, resume=None,
+          progress: Callable[[int, float, float], None] | None = None):
+    """Train a Push-Net variant; writes ``out`` (converted format) and ``out``.ckpt each epoch.
+
+    Returns (PushNet, history) where history lists (epoch, train loss, validation loss).
+    """
+    import torch
+
+    from . import PushNet
+    from .network import PushNetModule, sequence_forward
+
+    config = config or TrainConfig()
+    data = _load_data(data_path)
+    n = len(data["poses"])
+    if n < 2:
+        raise PokeplanError(f"{data_path} holds {n} sequences; training needs at least 2")
+    scale = float(data["meta"].get("scale", 0.003))
+    tr, va = _split(n, config.validation, config.seed)
+    torch.manual_seed(config.seed)
+    net = PushNetModule(config.variant)
+    opt = torch.optim.Adam(net.parameters(), lr=config.learning_rate)
+    start_epoch, history = 0, []
+    ckpt_path = Path(str(out) + ".ckpt")
+    if resume:
+        state = torch.load(resume, weights_only=True)
+        net.load_state_dict(state["model"])
+        opt.load_state_dict(state["optimizer"])
+        start_epoch = int(state["epoch"]) + 1
+        history = [tuple(h) for h in state["history"].tolist()]
+    rng = np.random.default_rng(config.seed)
+    val_tensors = build_tensors(data, va, config.pairs, np.random.default_rng(config.seed + 1), scale)
+
+    def loss_of(batch):
+        masks, actions, targets, sim, com = (torch.from_numpy(np.asarray(x)) for x in batch)
+        pred_sim, pred_com = sequence_forward(net, masks.float() / 255.0, actions, targets.float() / 255.0)
+        l_sim = ((pred_sim - sim) ** 2).mean()
+        if pred_com is None:
+            return config.c2 * l_sim
+        l_com = ((pred_com - com) ** 2).mean()
+        return config.c1 * l_com + config.c2 * l_sim / (1.0 + config.c3 * l_com)
+
+    for epoch in range(start_epoch, config.epochs):
+        net.train()
+        order = rng.permutation(tr)
+        total, count = 0.0, 0
+        for i in range(0, len(order), config.batch):
+            idx = order[i:i + config.batch]
+            loss = loss_of(build_tensors(data, idx, config.pairs, rng, scale))
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            total += loss.item() * len(idx)
+            count += len(idx)
+        net.eval()
+        with torch.no_grad():
+            val = float(loss_of(val_tensors))
+        history.append((epoch, total / max(count, 1), val))
+        state = {"model": net.state_dict(), "optimizer": opt.state_dict(), "epoch": torch.tensor(epoch),
+                 "history": torch.tensor(history)}
+        atomic_write(ckpt_path, lambda fh: torch.save(state, fh))
+        if progress is not None:
+            progress(epoch, total / max(count, 1), val)
+    sd = {k: v.detach().numpy() for k, v in net.state_dict().items()}
+    trained = PushNet(sd, config.variant, {"source": "pokeplan pushnet train", "config": asdict(config),
+                                            "data": str(data_path), "history": [list(h) for h in history]})
+    trained.save(out)
+    return trained, history
+
+
+def evaluate_sim(net, data_path, pairs: int = 3, seed: int = 0, sequences=None) -> dict:
+    """SIM prediction quality of ``net`` on a sequence file.
+
+    Returns the mean absolute error against pokeplan's labels (meaningful for networks trained
+    with them) and the Spearman rank correlation between the predicted SIM sum and the true
+    pose gap (scale-free, fair to the published weights too).
+    """
+    import torch
+    from scipy.stats import spearmanr
+
+    from .network import sequence_forward
+
+    data = _load_data(data_path)
+    idx = np.arange(len(data["poses"])) if sequences is None else np.asarray(sequences)
+    masks, actions, targets, sim, _ = build_tensors(data, idx, pairs, np.random.default_rng(seed),
+                                                    float(data["meta"].get("scale", 0.003)))
+    with torch.no_grad():
+        pred, _ = sequence_forward(net.module, torch.from_numpy(masks).float() / 255.0, torch.from_numpy(actions),
+                                   torch.from_numpy(targets).float() / 255.0)
+    pred = pred.numpy()
+    rho = spearmanr(pred.sum(axis=-1).ravel(), (sim * SIM_SCALE).sum(axis=-1).ravel()).statistic
+    return {"transitions": int(sim.shape[0] * sim.shape[1] * sim.shape[2]), "sim_mae": float(np.abs(pred - sim).mean()),
+            "spearman_sim_vs_gap": float(rho)}
