@@ -6,7 +6,8 @@ dx, dy ~ U(-0.3, 0.3) m, re-orientation goals turn it by U(-90, 90) degrees,
 "both" does both at once; a trial succeeds when the object is within 5 cm
 (re-positioning) and 10 degrees (re-orientation) of the goal within 25 pushes.
 Every policy gets the same seeded goals. Also: a tight tolerance (1 cm, 5
-degrees) and the obstacle scenes of the planner benchmark.
+degrees) and the obstacle scenes of the planner benchmark, whose detours take
+20-35 pushes and so get a budget of 60.
 
 Objects are given as ``NAME`` (simulate NAME with the shipped model NAME) or
 ``NAME:MODEL`` (simulate NAME, plan with MODEL: a centre of mass the model
@@ -40,6 +41,7 @@ SCENE_QUERIES = {
     "u_trap": ((0.0, 0.0, 0.0), (0.3, 0.0, 0.0)),
     "clutter": ((-0.3, -0.2, 0.0), (0.3, 0.2, math.pi / 2)),
 }
+SCENE_PUSH_BUDGET = 60  # the detours around obstacles take 20-35 pushes: Push-Net's 25 is for the open table
 DEFAULT_OBJECTS = ("box_uniform", "box_biased", "triangle", "hexagon", "pentagon_biased",
                    "box_biased:box_uniform", "box_corner:box_uniform")
 
@@ -191,11 +193,16 @@ def make_trials(tasks, objects, n_trials: int, seed: int = 0, tolerances=("pushn
 def run_trial(args) -> dict:
     """Run one (trial, policy) pair; returns a JSON-able row."""
     trial, policy, max_pushes, pushnet = args
+    if "pushnet" in policy:
+        import torch
+
+        torch.set_num_threads(1)  # one thread per worker process: the workers already fill the cores
     obj, _, model = trial.object.partition(":")
     model = model or obj
     tol = TOLERANCES[trial.tolerance]
     if trial.task.startswith("scene:"):
         scene, task = load_scene(trial.task.split(":", 1)[1]), "both"
+        max_pushes = max(max_pushes, SCENE_PUSH_BUDGET)
     else:
         scene, task = None, trial.task
     try:

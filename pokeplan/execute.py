@@ -164,7 +164,8 @@ class Executor:
                              tuple(plans), time.perf_counter() - t0, seed, self.planner.planner_name, message)
 
         def replan(at):
-            p = self.planner.plan(at, goal, time_limit=opt.plan_time_limit, seed=seed + len(plans))
+            p = self.planner.plan(at, goal, time_limit=opt.plan_time_limit, seed=seed + len(plans),
+                                  start_may_touch=bool(plans))  # after a push the object may rest on a wall
             plans.append(p)
             return p
 

@@ -115,7 +115,10 @@ class PlannerOptions:
     distance used for nearest neighbours and scoring. contact_weight: score
     penalty per meter of contact-point change along the perimeter (the paper
     prefers short arm movements). max_iterations / max_nodes: budgets that
-    make a plan reproducible regardless of machine speed. scorer: an object with
+    make a plan reproducible regardless of machine speed. obstacle_margin: plans
+    keep the object and the pusher this far (m) from every obstacle, so that a
+    push that lands a few millimetres off the prediction does not end on a wall
+    (start and goal are checked against the obstacles as they are). scorer: an object with
     ``rank(pose, target, controls (k, 3)) -> (k,)`` (lower is better) that ranks
     the candidates instead of the model's predicted distance, e.g.
     :class:`pokeplan.pushnet.policy.PushNetScorer`; the model still propagates.
@@ -133,6 +136,7 @@ class PlannerOptions:
     bounds: PushBounds = field(default_factory=PushBounds)
     pusher_radius: float = 0.01
     clearance: float = 0.005
+    obstacle_margin: float = 0.005
     scorer: object = field(default=None, compare=False, repr=False)
 
     def __post_init__(self):
@@ -285,6 +289,7 @@ def _make_kayser_class(ob, oc):
             # the start comes from the problem, not pdef.getStartState(): the bindings hand
             # that pointer to Python as owned, and freeing it twice crashes
             self._add(pr.start, -1, [np.nan, 0.0, 0.0])
+            self.start_touching = not pr.checker.pose_valid(pr.start)
             x0, x1, y0, y1 = pr.checker.scene.workspace
             goal = np.asarray(pr.goal.pose, float)
             w = o.orientation_weight
@@ -324,8 +329,13 @@ def _make_kayser_class(ob, oc):
                 order = [i for i in np.argsort(score, kind="stable") if ok[i]][:o.max_push_checks]
                 if order:
                     st = pr.spec.stroke(pose, cand[order], o.pusher_radius, o.clearance)
+                root_touching = node == 0 and self.start_touching
                 for j, i in enumerate(order):
-                    if pr.checker.push_path_valid(pose, nxt[i], st.prepush[j], st.end[j]):
+                    if root_touching:  # leave the contact: the end pose and the pusher's path must be free
+                        valid = pr.checker.sweep_valid(st.prepush[j], st.end[j])
+                    else:
+                        valid = pr.checker.push_path_valid(pose, nxt[i], st.prepush[j], st.end[j])
+                    if valid:
                         idx = self._add(nxt[i], node, cand[i])
                         if pr.goal.contains(nxt[i:i + 1])[0]:
                             found = idx
@@ -402,29 +412,44 @@ class Planner:
             self.options = PlannerOptions(**options)
         except TypeError as exc:
             raise PlanningError(f"bad planner option: {exc}") from None
-        self.checker = CollisionChecker(self.scene, self.spec, self.options.pusher_radius, self.options.clearance)
+        if self.options.obstacle_margin < 0:
+            raise PlanningError(f"obstacle_margin must be non-negative, got {self.options.obstacle_margin}")
+        # the query's poses are judged against the real obstacles, the plan against the grown ones
+        self.exact_checker = CollisionChecker(self.scene, self.spec, self.options.pusher_radius,
+                                              self.options.clearance)
+        self.checker = (CollisionChecker(self.scene.inflated(self.options.obstacle_margin), self.spec,
+                                         self.options.pusher_radius, self.options.clearance)
+                        if self.options.obstacle_margin > 0 and self.scene.obstacles else self.exact_checker)
 
     def check_pose(self, pose, what: str):
         """Raise PlanningError if the object cannot be at ``pose``; ``what`` names it (start, goal)."""
         pose = np.asarray(pose, dtype=float)
         if pose.shape != (3,) or not np.all(np.isfinite(pose)):
             raise PlanningError(f"{what} must be a finite pose (x, y, theta)")
-        why = self.checker.why_invalid(pose)
+        why = self.exact_checker.why_invalid(pose)
         if why:
             raise PlanningError(f"the {what} pose ({pose[0]:+.3f}, {pose[1]:+.3f}, {pose[2]:+.3f}) is invalid: {why}")
 
-    def plan(self, start, goal, time_limit: float = 5.0, seed: int = 0) -> Plan:
+    def plan(self, start, goal, time_limit: float = 5.0, seed: int = 0, start_may_touch: bool = False) -> Plan:
         """Plan from ``start`` to ``goal`` (poses (3,), world frame).
 
         Stops at the first exact solution, at ``time_limit`` seconds, or at the
         options' iteration or node budget. Never raises for an unreachable
         goal: the result's status says "approximate" or "failed".
+
+        ``start_may_touch``: the start may overlap an obstacle (an executed push
+        left the object against a wall); the Kayser planner then accepts first
+        pushes that end in a valid pose with a free pusher path.
         """
         if not (time_limit > 0 and math.isfinite(time_limit)):
             raise PlanningError(f"the time limit must be positive, got {time_limit}")
         start = np.asarray(start, float)
         goal = np.asarray(goal, float)
-        self.check_pose(start, "start")
+        if start_may_touch and self.planner_name == "kayser" and bool(self.exact_checker.in_workspace(start)[0]):
+            if not (start.shape == (3,) and np.all(np.isfinite(start))):
+                raise PlanningError("start must be a finite pose (x, y, theta)")
+        else:
+            self.check_pose(start, "start")
         self.check_pose(goal, "goal")
         region = GoalRegion(tuple(goal), self.options.position_tolerance, self.options.orientation_tolerance)
         problem = _Problem(self.model, self.spec, self.checker, start, region, self.options)

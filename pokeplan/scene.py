@@ -108,6 +108,18 @@ class Obstacle:
         return cls(kind, name, contour.vertices, height, (float(c[0]), float(c[1])))
 
 
+def _inflate(o: Obstacle, margin: float) -> Obstacle:
+    """The obstacle grown by ``margin`` meters in every direction of the table plane."""
+    if o.kind == "box":
+        return Obstacle.box(o.center, (o.size[0] + 2 * margin, o.size[1] + 2 * margin), o.yaw, o.height, o.name)
+    if o.kind == "cylinder":
+        return Obstacle.cylinder(o.center, o.radius + margin, o.height, o.name)
+    from shapely.geometry import Polygon
+
+    grown = Polygon(o.footprint).buffer(margin, quad_segs=2)
+    return Obstacle.polygon(np.asarray(grown.exterior.coords)[:-1], o.height, o.name, kind=o.kind)
+
+
 @dataclass(frozen=True)
 class Scene:
     """A workspace rectangle (x_min, x_max, y_min, y_max) in meters and its obstacles."""
@@ -128,6 +140,12 @@ class Scene:
         x0, x1, y0, y1 = self.workspace
         return ((p[..., 0] >= x0 + margin) & (p[..., 0] <= x1 - margin)
                 & (p[..., 1] >= y0 + margin) & (p[..., 1] <= y1 - margin))
+
+    def inflated(self, margin: float) -> "Scene":
+        """The same scene with every obstacle grown by ``margin`` (m); the workspace is unchanged."""
+        if margin <= 0:
+            return self
+        return Scene(self.workspace, tuple(_inflate(o, margin) for o in self.obstacles), self.source)
 
     def to_dict(self) -> dict:
         return {"workspace": list(self.workspace),
