@@ -186,8 +186,8 @@ class ForwardModel:
             raise ModelError(f"push features must have shape (N, 5), got {f.shape}")
         h = np.empty((len(f), 6), dtype=np.float32)
         h[:, :2] = f[:, :2]
-        h[:, 2] = np.cos(f[:, 2])
-        h[:, 3] = np.sin(f[:, 2])
+        np.cos(f[:, 2], out=h[:, 2], casting="same_kind")
+        np.sin(f[:, 2], out=h[:, 3], casting="same_kind")
         h[:, 4:] = f[:, 3:]
         act = self._act
         for w, b in self._hidden:
