@@ -218,6 +218,10 @@ def explore(spec: ObjectSpec, samples: int, out, seed: int = 0, workers: int = 1
     if gui and workers > 1:
         raise PokeplanError("--gui works with one worker only")
     config = config or ExploreConfig()
+    if gui:
+        from .world import require_display
+
+        require_display()
     ds = Dataset.create(out, spec)
     run_id = ds.begin_run(seed, workers, samples, config.to_dict())
     seeds = np.random.SeedSequence([seed, run_id]).spawn(workers)
@@ -251,6 +255,9 @@ def explore(spec: ObjectSpec, samples: int, out, seed: int = 0, workers: int = 1
             _run_processes(spec, quota, seeds, config, handle)
     except KeyboardInterrupt:
         status, message = "interrupted", "interrupted by the user"
+    except BaseException:
+        status = "error"
+        raise
     finally:
         ds.end_run(run_id, status)
         total = len(ds)

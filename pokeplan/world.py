@@ -144,6 +144,12 @@ def _pybullet():
     return pybullet
 
 
+def require_display():
+    """Raise PokeplanError when PyBullet's window cannot open (it would exit the process)."""
+    if sys.platform.startswith("linux") and not os.environ.get("DISPLAY"):
+        raise PokeplanError("--gui needs a display, and DISPLAY is not set (run without --gui, or under xvfb-run)")
+
+
 class PushWorld:
     """One PyBullet client holding the table, the object and the pusher.
 
@@ -159,6 +165,8 @@ class PushWorld:
 
     def __init__(self, spec: ObjectSpec, config: WorldConfig | None = None, gui: bool = False,
                  start_pose=(0.0, 0.0, 0.0)):
+        if gui:
+            require_display()
         self.p = _pybullet()
         self.spec = spec
         self.config = config or WorldConfig()

@@ -136,3 +136,36 @@ def test_unwritable_output(tmp_path):
         ro.chmod(0o500)
         with pytest.raises(DatasetError, match="not writable"):
             Dataset.create(ro / "d.sqlite", spec)
+
+
+def test_ctrl_c_stops_cleanly_and_keeps_the_samples(tmp_path):
+    path = tmp_path / "d.sqlite"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "pokeplan.cli", "explore", "--samples", "100000", "--out", str(path)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+    )
+    try:
+        deadline, count = time.time() + 60, 0
+        while time.time() < deadline and count < 20:
+            time.sleep(0.2)
+            if path.exists():
+                try:
+                    with Dataset.open(path) as ds:
+                        count = len(ds)
+                except DatasetError:
+                    count = 0
+        assert count >= 20
+        os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C in a terminal does: the whole process group
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err
+    assert "interrupted" in out
+    conn = sqlite3.connect(path)
+    assert conn.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+    assert conn.execute("SELECT status FROM runs").fetchone()[0] == "interrupted"
+    conn.close()
+    with Dataset.open(path) as ds:
+        assert len(ds) >= count
