@@ -44,12 +44,12 @@ def queries(n_free: int, per_scene: int, seed: int = 0):
 
 
 def run_one(args):
-    planner_name, scene_name, start, goal, seed, time_limit, model = args
+    planner_name, scene_name, start, goal, seed, time_limit, model, shortcut = args
     from pokeplan.planner import Planner
     from pokeplan.scene import load_scene
 
     scene = None if scene_name == "free" else load_scene(scene_name)
-    planner = Planner(model, scene, planner=planner_name)
+    planner = Planner(model, scene, planner=planner_name, shortcut=shortcut)
     t0 = time.perf_counter()
     plan = planner.plan(start, goal, time_limit=time_limit, seed=seed)
     return {"planner": planner_name, "scene": scene_name, "seed": seed, "goal": list(goal),
@@ -98,11 +98,13 @@ def main():
     ap.add_argument("--per-scene", type=int, default=5)
     ap.add_argument("--model", default="box_uniform")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--no-shortcut", action="store_true", help="turn off the Kayser planner's plan shortening")
     ap.add_argument("--rows", default="results/bench_plan_rows.jsonl", help="rows as they finish (resumable)")
     ap.add_argument("--json", default=None, help="write all rows and the summary here")
     args = ap.parse_args()
     qs = queries(args.free, args.per_scene)
-    jobs = [(p, sc, s, g, seed, args.time_limit, args.model) for p in args.planners.split(",") for sc, s, g, seed in qs]
+    jobs = [(p, sc, s, g, seed, args.time_limit, args.model, not args.no_shortcut)
+            for p in args.planners.split(",") for sc, s, g, seed in qs]
     rows_path = Path(args.rows)
     rows_path.parent.mkdir(parents=True, exist_ok=True)
     rows, done = [], set()

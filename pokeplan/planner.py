@@ -118,7 +118,10 @@ class PlannerOptions:
     make a plan reproducible regardless of machine speed. obstacle_margin: plans
     keep the object and the pusher this far (m) from every obstacle, so that a
     push that lands a few millimetres off the prediction does not end on a wall
-    (start and goal are checked against the obstacles as they are). scorer: an object with
+    (start and goal are checked against the obstacles as they are). shortcut:
+    after the first solution, try greedy goal-directed branches from its nodes
+    (earliest first) and keep any that needs fewer pushes, repeatedly, within as
+    half the extension attempts the search took. scorer: an object with
     ``rank(pose, target, controls (k, 3)) -> (k,)`` (lower is better) that ranks
     the candidates instead of the model's predicted distance, e.g.
     :class:`pokeplan.pushnet.policy.PushNetScorer`; the model still propagates.
@@ -137,6 +140,7 @@ class PlannerOptions:
     pusher_radius: float = 0.01
     clearance: float = 0.005
     obstacle_margin: float = 0.005
+    shortcut: bool = True
     scorer: object = field(default=None, compare=False, repr=False)
 
     def __post_init__(self):
@@ -282,6 +286,68 @@ def _make_kayser_class(ob, oc):
             self.n += 1
             return self.n - 1
 
+        def _extend(self, node: int, target) -> int:
+            """Grow the tree from ``node`` towards ``target``: k candidate pushes scored in one
+            batched call, the best valid one added. Returns the new node, or -1."""
+            pr = self.problem
+            o = pr.options
+            pose = self.states[node]
+            low, high = o.bounds.low, o.bounds.high
+            cand = low + (high - low) * self.rng.random((o.k, 3))
+            cand[:, 0] = np.minimum(cand[:, 0], np.nextafter(1.0, 0.0))
+            nxt = pr.successors(pose, cand)
+            if o.scorer is not None:
+                score = np.asarray(o.scorer.rank(pose, target, cand), float)
+            else:
+                score = se2.distance(nxt, target, o.orientation_weight)
+            s_in = self.controls[node, 0]
+            if o.contact_weight > 0 and not math.isnan(s_in):
+                ds = np.abs(cand[:, 0] - s_in)
+                score = score + o.contact_weight * np.minimum(ds, 1.0 - ds) * pr.perimeter
+            # cheap filter first (end poses), then full push checks for the best few
+            ok = pr.checker.poses_valid(nxt)
+            order = [i for i in np.argsort(score, kind="stable") if ok[i]][:o.max_push_checks]
+            if not order:
+                return -1
+            st = pr.spec.stroke(pose, cand[order], o.pusher_radius, o.clearance)
+            root_touching = node == 0 and self.start_touching
+            for j, i in enumerate(order):
+                if root_touching:  # leave the contact: the end pose and the pusher's path must be free
+                    valid = pr.checker.sweep_valid(st.prepush[j], st.end[j])
+                else:
+                    valid = pr.checker.push_path_valid(pose, nxt[i], st.prepush[j], st.end[j])
+                if valid:
+                    return self._add(nxt[i], node, cand[i])
+            return -1
+
+        def _chain(self, node: int) -> list[int]:
+            out = []
+            while node >= 0:
+                out.append(node)
+                node = int(self.parents[node])
+            return out[::-1]
+
+        def _shortcut(self, found: int, ptc) -> int:
+            """Try to reach the goal greedily (every target the goal) from the solution's nodes,
+            earliest first; return the first branch that needs fewer pushes than the solution
+            (or ``found`` itself when none does)."""
+            pr = self.problem
+            goal = np.asarray(pr.goal.pose, float)
+            chain = self._chain(found)
+            for i, node in enumerate(chain[:-2]):
+                budget = len(chain) - 1 - i - 1  # pushes the branch may use to be shorter
+                cur = node
+                for _ in range(budget):
+                    if ptc() or self.shortcut_attempts <= 0:
+                        return found
+                    self.shortcut_attempts -= 1
+                    cur = self._extend(cur, goal)
+                    if cur < 0:
+                        break
+                    if pr.goal.contains(self.states[cur:cur + 1])[0]:
+                        return cur
+            return found
+
         def solve(self, ptc):
             pr = self.problem
             o = pr.options
@@ -293,7 +359,6 @@ def _make_kayser_class(ob, oc):
             x0, x1, y0, y1 = pr.checker.scene.workspace
             goal = np.asarray(pr.goal.pose, float)
             w = o.orientation_weight
-            low, high = o.bounds.low, o.bounds.high
             found = -1
             if pr.goal.contains(self.states[:1])[0]:
                 found = 0
@@ -311,44 +376,20 @@ def _make_kayser_class(ob, oc):
                 tree = self.states[:self.n]
                 d = np.hypot(tree[:, 0] - target[0], tree[:, 1] - target[1]) \
                     + w * np.abs(se2.angle_difference(tree[:, 2], target[2]))
-                node = int(np.argmin(d))
-                pose = tree[node]
-                cand = low + (high - low) * self.rng.random((o.k, 3))
-                cand[:, 0] = np.minimum(cand[:, 0], np.nextafter(1.0, 0.0))
-                nxt = pr.successors(pose, cand)
-                if o.scorer is not None:
-                    score = np.asarray(o.scorer.rank(pose, target, cand), float)
-                else:
-                    score = se2.distance(nxt, target, w)
-                s_in = self.controls[node, 0]
-                if o.contact_weight > 0 and not math.isnan(s_in):
-                    ds = np.abs(cand[:, 0] - s_in)
-                    score = score + o.contact_weight * np.minimum(ds, 1.0 - ds) * pr.perimeter
-                # cheap filter first (end poses), then full push checks for the best few
-                ok = pr.checker.poses_valid(nxt)
-                order = [i for i in np.argsort(score, kind="stable") if ok[i]][:o.max_push_checks]
-                if order:
-                    st = pr.spec.stroke(pose, cand[order], o.pusher_radius, o.clearance)
-                root_touching = node == 0 and self.start_touching
-                for j, i in enumerate(order):
-                    if root_touching:  # leave the contact: the end pose and the pusher's path must be free
-                        valid = pr.checker.sweep_valid(st.prepush[j], st.end[j])
-                    else:
-                        valid = pr.checker.push_path_valid(pose, nxt[i], st.prepush[j], st.end[j])
-                    if valid:
-                        idx = self._add(nxt[i], node, cand[i])
-                        if pr.goal.contains(nxt[i:i + 1])[0]:
-                            found = idx
-                        break
+                idx = self._extend(int(np.argmin(d)), target)
+                if idx >= 0 and pr.goal.contains(self.states[idx:idx + 1])[0]:
+                    found = idx
+            # shortening costs at most half the search's extension attempts (at least 50)
+            self.shortcut_attempts = max(50, self.iterations // 2)
+            while found > 0 and o.shortcut:  # each round keeps a strictly shorter branch, or stops
+                shorter = self._shortcut(found, ptc)
+                if shorter == found:
+                    break
+                found = shorter
             exact = found >= 0
             if not exact:
                 found = int(np.argmin(pr.goal.distance(self.states[:self.n], w)))
-            chain = []
-            i = found
-            while i >= 0:
-                chain.append(i)
-                i = int(self.parents[i])
-            self.solution = chain[::-1]
+            self.solution = self._chain(found)
             path = oc.PathControl(self.si)
             for j, idx in enumerate(self.solution):
                 st = self.si.allocState()
