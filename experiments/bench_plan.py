@@ -125,7 +125,7 @@ def main():
             if (i + 1) % 20 == 0:
                 print(f"  {i + 1}/{len(todo)}", flush=True)
     summary = summarise(rows)
-    print(f"| scene | planner | solved | median time (s) | p90 time (s) | mean pushes |")
+    print("| scene | planner | solved | median time (s) | p90 time (s) | mean pushes |")
     print("| --- | --- | --- | --- | --- | --- |")
     for s in summary:
         print(f"| {s['scene']} | {s['planner']} | {s['solved']}/{s['queries']} | {s['median_time_s']:.3f} | "

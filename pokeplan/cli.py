@@ -47,6 +47,19 @@ def objects_cmd(name):
         click.echo(spec_summary(load_object(n)))
 
 
+@main.command("scenes")
+@click.argument("name", required=False)
+def scenes_cmd(name):
+    """List the built-in scenes, or describe one (a name or a .toml path)."""
+    from .scene import builtin_scene_names, load_scene
+
+    for n in [name] if name else builtin_scene_names():
+        sc = load_scene(n)
+        x0, x1, y0, y1 = sc.workspace
+        obs = ", ".join(f"{o.name} ({o.kind})" for o in sc.obstacles) or "no obstacles"
+        click.echo(f"{n}: workspace x [{x0:g}, {x1:g}] m, y [{y0:g}, {y1:g}] m; {obs}")
+
+
 # --- explore ---------------------------------------------------------------------
 @main.command()
 @click.option("--object", "object_name", default="box_uniform", show_default=True,
@@ -255,13 +268,13 @@ def fit(data, out, epochs, patience, hidden, activation, eta, lr, weight_decay, 
     quiet = as_json or None
     if n_search > 0:
         bar = tqdm(total=n_search, desc="hyperopt", unit="trial", file=sys.stderr, disable=quiet)
+        best_so_far = [float("inf")]
 
         def on_trial(t):
+            best_so_far[0] = min(best_so_far[0], t.val_loss)
             bar.update(1)
-            bar.set_postfix(best=f"{min(bar_best + [t.val_loss]):.4f}", refresh=False)
-            bar_best.append(t.val_loss)
+            bar.set_postfix(best=f"{best_so_far[0]:.4f}", refresh=False)
 
-        bar_best: list[float] = []
         result, trials = fm.search(a["features"], a["displacement"], n_search, seed=seed, base=config,
                                    object_spec=spec.to_dict(), object_ids=ids, on_trial=on_trial)
         bar.close()
@@ -310,14 +323,12 @@ def fit(data, out, epochs, patience, hidden, activation, eta, lr, weight_decay, 
 @click.option("--force", is_flag=True, help="Evaluate on a dataset of another object anyway.")
 def evaluate(model_path, data, as_json, plot, force):
     """Score a forward model (name or file) on a dataset of its object."""
-    import json as _json
-
     from . import model as fm
 
     model = fm.load_model(model_path)
     spec, a, ids = _load_training_data(data)
     fm.check_training_data(a["features"], a["displacement"], ids, min_samples=10)
-    same = _json.dumps(model.object_spec, sort_keys=True) == spec.fingerprint()
+    same = json.dumps(model.object_spec, sort_keys=True) == spec.fingerprint()
     if not same and not force:
         what = (f"object {spec.name!r}" if spec.name != model.object_name
                 else f"a different spec of {spec.name!r}")

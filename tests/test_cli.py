@@ -101,3 +101,8 @@ def test_import_is_light():
             "print(sorted(m for m in ('pybullet', 'torch', 'ompl', 'matplotlib') if m in sys.modules))")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert res.returncode == 0 and res.stdout.strip() == "[]"
+
+
+def test_scenes_lists_builtins():
+    res = run("scenes")
+    assert res.exit_code == 0 and "wall_gap" in res.output and "wall north (box)" in res.output

@@ -187,7 +187,6 @@ def test_pushnet_policy_reduces_the_distance_to_an_easy_goal():
 
 @needs_shared
 def test_pushnet_scorer_in_the_planner():
-    from pokeplan.objects import ObjectSpec
     from pokeplan.planner import Planner
     from pokeplan.pushnet.policy import PushNetScorer
 

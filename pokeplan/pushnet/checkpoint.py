@@ -116,7 +116,7 @@ class RestrictedUnpickler(pickle.Unpickler):
     def persistent_load(self, pid):
         if not (isinstance(pid, tuple) and len(pid) >= 5 and pid[0] == "storage"):
             raise UnsafeCheckpoint(f"unexpected persistent id {pid!r:.60}")
-        storage_type, key, _location, size = pid[1], str(pid[2]), pid[3], int(pid[4])
+        storage_type, key, size = pid[1], str(pid[2]), int(pid[4])  # pid[3] is the device
         if not isinstance(storage_type, _StorageType):
             raise UnsafeCheckpoint("a storage of an unknown type")
         if key not in self.storages:
