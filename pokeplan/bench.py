@@ -111,11 +111,10 @@ def simulate_run(goal, start=(0.0, 0.0, 0.0), object_name: str | None = None, mo
     with PushWorld(spec, gui=gui, start_pose=start) as world:
         world.add_scene(scene)
 
-        def disturb(w, i):
-            if on_frame is not None:
-                on_frame(w.render())
+        def record_frame(w, i):
+            on_frame(w.render())
 
-        sim = SimulatedWorld(world, disturb)
+        sim = SimulatedWorld(world, record_frame if on_frame is not None else None)
         if on_frame is not None:
             on_frame(world.render())
         if policy in ("kayser", "kayser_pushnet"):

@@ -225,13 +225,13 @@ class Executor:
 class SimulatedWorld:
     """The PyBullet world as observe/execute callables for :class:`Executor`.
 
-    ``disturb`` (optional) is called after every push with (world, push index)
-    and may move the object, to test replanning.
+    ``after_push`` (optional) is called after every push with (world, push index):
+    it may record a frame, or move the object to test replanning.
     """
 
-    def __init__(self, world, disturb: Callable | None = None):
+    def __init__(self, world, after_push: Callable | None = None):
         self.world = world
-        self.disturb = disturb
+        self.after_push = after_push
         self.results = []
 
     def observe(self):
@@ -243,5 +243,5 @@ class SimulatedWorld:
         if res.tipped or res.off_table:
             raise ObjectLost(f"the object {'tipped over' if res.tipped else 'left the table'} "
                              f"at ({res.pose_after[0]:+.3f}, {res.pose_after[1]:+.3f})")
-        if self.disturb is not None:
-            self.disturb(self.world, len(self.results) - 1)
+        if self.after_push is not None:
+            self.after_push(self.world, len(self.results) - 1)

@@ -409,17 +409,22 @@ def _make_kayser_class(ob, oc):
             return ob.PlannerStatus(True, not exact)
 
         def getPlannerData(self, data):
-            """Fill ``data`` with the tree (call it directly on the planner)."""
+            """Fill ``data`` with the tree (call it directly on the planner: OMPL 2.0.1's
+            SimpleSetup.getPlannerData aborts on a Python planner). The vertices are copied
+            into ``data`` (decoupleFromPlanner), so it stays valid after the planner is gone."""
+            states = []  # PlannerData keeps pointers: hold the states until it has copied them
             ids = []
             for i in range(self.n):
                 st = self.si.allocState()
                 st.setX(float(self.states[i, 0]))
                 st.setY(float(self.states[i, 1]))
                 st.setYaw(float(self.states[i, 2]))
+                states.append(st)
                 v = ob.PlannerDataVertex(st)
                 ids.append(data.addStartVertex(v) if i == 0 else data.addVertex(v))
             for i in range(1, self.n):
                 data.addEdge(ids[int(self.parents[i])], ids[i])
+            data.decoupleFromPlanner()
 
     return KayserPlanner
 
@@ -573,7 +578,7 @@ class Planner:
         deadline = time.perf_counter() + time_limit
 
         if self.planner_name == "kayser":
-            status = planner.solve(lambda: time.perf_counter() > deadline)
+            planner.solve(lambda: time.perf_counter() > deadline)
         else:
             count = [0]
 
@@ -582,7 +587,7 @@ class Planner:
                 return time.perf_counter() > deadline or (iters is not None and count[0] > iters)
 
             ptc = ob.PlannerTerminationCondition(stop)
-            status = planner.solve(ptc)
+            planner.solve(ptc)
             del ptc
         elapsed = time.perf_counter() - t0
         if self.planner_name == "kayser":
@@ -600,7 +605,6 @@ class Planner:
             label = "approximate"
         else:
             label = "failed"
-        del status
         plan = problem.build_plan(poses, controls, label, elapsed, states, parents, seed, self.planner_name)
         # free OMPL objects in dependency order. The problem definition points at the
         # Python-owned solution path of the Kayser planner: drop that link first.

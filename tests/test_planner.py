@@ -227,3 +227,28 @@ def test_cli_unreachable_goal_exits_3(tmp_path):
         ([0.41, 0.0], [0.02, 0.26])]))
     res = CliRunner().invoke(main, ["plan", "--goal", "0.3,0,0", "--scene", str(ring), "--time-limit", "0.5"])
     assert res.exit_code == 3 and res.output.startswith("approximate:")
+
+
+def test_kayser_planner_exports_its_tree_as_ompl_planner_data(model, monkeypatch):
+    import pokeplan.planner as planner_module
+
+    seen = {}
+    make = planner_module._make_kayser_class
+
+    def with_export(ob, oc):
+        base = make(ob, oc)
+
+        class Exporting(base):
+            def solve(self, ptc):
+                status = base.solve(self, ptc)
+                data = ob.PlannerData(self.si)
+                self.getPlannerData(data)
+                seen["vertices"], seen["edges"] = data.numVertices(), data.numEdges()
+                seen["start"] = data.numStartVertices()
+                return status
+
+        return Exporting
+
+    monkeypatch.setattr(planner_module, "_make_kayser_class", with_export)
+    plan = Planner(model).plan((0, 0, 0), (0.2, 0.1, 0.5), seed=0)
+    assert seen == {"vertices": plan.tree_size, "edges": plan.tree_size - 1, "start": 1}
