@@ -31,7 +31,7 @@ import numpy as np
 
 from . import se2
 from .errors import MissingDependency, PokeplanError
-from .objects import ObjectSpec, Stroke
+from .objects import ObjectSpec
 
 __all__ = ["WorldConfig", "PushResult", "PushWorld"]
 
@@ -330,11 +330,6 @@ class PushWorld:
         return cfg.settle_max_steps
 
     # --- pushing -------------------------------------------------------------------
-    def stroke(self, control) -> Stroke:
-        """The world-frame stroke of object-frame control (s, beta, d) at the current pose."""
-        return self.spec.stroke(self.observe(), np.atleast_2d(control), self.config.pusher_radius,
-                                self.config.clearance)
-
     def push(self, control) -> PushResult:
         """Execute one push given as an object-frame control ``(s, beta, d)``.
 
