@@ -17,6 +17,20 @@ from pokeplan.explore import explore
 from pokeplan.objects import load_object
 
 
+def _wait_for_samples(path, n, timeout=60.0) -> int:
+    """Poll a dataset that another process is writing until it holds ``n`` samples (or time runs out)."""
+    deadline, count = time.time() + timeout, 0
+    while time.time() < deadline and count < n:
+        time.sleep(0.2)
+        if path.exists():
+            try:
+                with Dataset.open(path) as ds:
+                    count = len(ds)
+            except DatasetError:
+                count = 0  # the schema is being created
+    return count
+
+
 def test_killed_writer_loses_at_most_the_push_in_flight(tmp_path):
     path = tmp_path / "d.sqlite"
     proc = subprocess.Popen(
@@ -24,16 +38,7 @@ def test_killed_writer_loses_at_most_the_push_in_flight(tmp_path):
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )
     try:
-        deadline = time.time() + 60
-        count = 0
-        while time.time() < deadline and count < 30:
-            time.sleep(0.2)
-            if path.exists():
-                try:
-                    with Dataset.open(path) as ds:
-                        count = len(ds)
-                except DatasetError:
-                    count = 0  # the schema is being created
+        count = _wait_for_samples(path, 30)
         assert count >= 30, "the explorer did not write samples"
         workers = _child_pids(proc.pid)
         assert len(workers) >= 2  # two exploration workers (and multiprocessing's resource tracker)
@@ -145,15 +150,7 @@ def test_ctrl_c_stops_cleanly_and_keeps_the_samples(tmp_path):
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
     )
     try:
-        deadline, count = time.time() + 60, 0
-        while time.time() < deadline and count < 20:
-            time.sleep(0.2)
-            if path.exists():
-                try:
-                    with Dataset.open(path) as ds:
-                        count = len(ds)
-                except DatasetError:
-                    count = 0
+        count = _wait_for_samples(path, 20)
         assert count >= 20
         os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C in a terminal does: the whole process group
         out, err = proc.communicate(timeout=30)
