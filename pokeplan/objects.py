@@ -108,6 +108,13 @@ class Contour:
 
     def project(self, points):
         """Nearest contour points to ``points`` (N, 2): their parameter s (N,)."""
+        return self._nearest(points)[0]
+
+    def boundary_distance(self, points):
+        """Distance (m) from points (N, 2) to the contour line (inside or outside)."""
+        return self._nearest(points)[1]
+
+    def _nearest(self, points):
         p = np.asarray(points, dtype=float)[:, None, :]  # (N, 1, 2)
         rel = p - self.vertices[None]  # (N, M, 2)
         t = np.clip(np.einsum("nmk,mk->nm", rel, self.edge_dirs), 0.0, self.edge_lengths[None])
@@ -116,7 +123,7 @@ class Contour:
         best = np.argmin(d2, axis=1)
         rows = np.arange(len(best))
         arc = self.cumulative[best] + t[rows, best]
-        return np.mod(arc / self.perimeter, 1.0)
+        return np.mod(arc / self.perimeter, 1.0), np.sqrt(d2[rows, best])
 
     def contains(self, points, margin: float = 0.0):
         """True where points (N, 2) lie inside the polygon shrunk by ``margin`` (m)."""

@@ -491,10 +491,10 @@ class Planner:
             raise PlanningError(f"the time limit must be positive, got {time_limit}")
         start = np.asarray(start, float)
         goal = np.asarray(goal, float)
-        if start_may_touch and self.planner_name == "kayser" and bool(self.exact_checker.in_workspace(start)[0]):
-            if not (start.shape == (3,) and np.all(np.isfinite(start))):
-                raise PlanningError("start must be a finite pose (x, y, theta)")
-        else:
+        if not (start.shape == (3,) and np.all(np.isfinite(start))):
+            raise PlanningError("start must be a finite pose (x, y, theta)")
+        touching_allowed = start_may_touch and self.planner_name == "kayser"
+        if not (touching_allowed and bool(self.exact_checker.in_workspace(start)[0])):
             self.check_pose(start, "start")
         self.check_pose(goal, "goal")
         region = GoalRegion(tuple(goal), self.options.position_tolerance, self.options.orientation_tolerance)

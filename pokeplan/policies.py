@@ -64,9 +64,8 @@ class GreedyReactivePolicy:
         # slide the pusher along the line through the centre until it touches the contour
         t = np.linspace(-(self.spec.contour.radius + self.r + 0.01), 0.0, 2000)
         centres = t[:, None] * u_obj[None]
-        inside = self.spec.contour.contains(centres, margin=-self.r)  # within r of the polygon (approx.)
-        gap = _distance_to_polygon(centres, self.spec.contour.vertices)
-        touching = np.flatnonzero((gap <= self.r) | inside)
+        # coming from outside, the first centre within r of the contour is the touching one
+        touching = np.flatnonzero(self.spec.contour.boundary_distance(centres) <= self.r)
         start_obj = centres[touching[0]] if len(touching) else centres[-1]
         target = pose.copy()
         target[:2] += min(self.step, np.linalg.norm(d)) * d / max(np.linalg.norm(d), 1e-12)
@@ -90,16 +89,6 @@ class GreedyReactivePolicy:
         if self.task == "reposition" or (self.task == "both" and far):
             return self._reposition(pose, goal)
         return self._reorient(pose, goal)
-
-
-def _distance_to_polygon(points, vertices):
-    """Distance (m) from points (N, 2) to the boundary of a polygon (M, 2)."""
-    a = vertices
-    ab = np.roll(vertices, -1, axis=0) - a
-    rel = points[:, None, :] - a[None]
-    t = np.clip(np.einsum("nmk,mk->nm", rel, ab) / np.einsum("mk,mk->m", ab, ab), 0, 1)
-    foot = a[None] + t[..., None] * ab[None]
-    return np.sqrt(np.min(np.sum((points[:, None, :] - foot) ** 2, axis=-1), axis=1))
 
 
 def run_policy(policy, observe: Callable, execute: Callable, goal, success: Callable[[np.ndarray], bool],

@@ -129,9 +129,31 @@ def _spec_of(contour_row, com) -> ObjectSpec:
                       com_offset=(float(com[0]), float(com[1])))
 
 
-def build_tensors(data: dict, idx, pairs: int, rng: np.random.Generator, scale: float):
+def _fixed_part(data: dict, i: int, scale: float):
+    """What a sequence contributes every epoch: its spec, current masks, COM labels and the
+    masks of the actual outcomes (the first pair)."""
+    spec = _spec_of(data["contours"][i], data["coms"][i])
+    t_steps = data["actions"].shape[1]
+    masks = np.zeros((t_steps, 106, 128), np.uint8)
+    outcome = np.zeros((t_steps, 106, 128), np.uint8)
+    com = np.zeros((t_steps, 2), np.float32)
+    for t in range(t_steps):
+        pose, nxt = data["poses"][i, t], data["poses"][i, t + 1]
+        view = MaskView((float(pose[0]), float(pose[1])), scale)
+        masks[t] = render_mask(spec, pose, view)
+        outcome[t] = render_mask(spec, nxt, view)
+        cpx = view.to_pixels(se2.transform_points(pose, np.array([spec.com_offset])))[0]
+        com[t] = (cpx + 0.5) / np.array([128.0, 106.0])
+    return spec, masks, outcome, com
+
+
+def build_tensors(data: dict, idx, pairs: int, rng: np.random.Generator, scale: float, cache: dict | None = None):
     """Masks (B, T, 106, 128) uint8, actions (B, T, 4), targets (B, T, K, 106, 128) uint8,
-    SIM labels (B, T, K, 3) and COM labels (B, T, 2) for the sequences ``idx``."""
+    SIM labels (B, T, K, 3) and COM labels (B, T, 2) for the sequences ``idx``.
+
+    ``cache`` (a dict kept across calls) holds each sequence's fixed part, so that an epoch
+    renders only the new, randomly paired targets.
+    """
     t_steps = data["actions"].shape[1]
     b = len(idx)
     masks = np.zeros((b, t_steps, 106, 128), np.uint8)
@@ -139,18 +161,17 @@ def build_tensors(data: dict, idx, pairs: int, rng: np.random.Generator, scale: 
     sim = np.zeros((b, t_steps, pairs, 3), np.float32)
     com = np.zeros((b, t_steps, 2), np.float32)
     for j, i in enumerate(idx):
-        spec = _spec_of(data["contours"][i], data["coms"][i])
+        fixed = cache.get(int(i)) if cache is not None else None
+        if fixed is None:
+            fixed = _fixed_part(data, int(i), scale)
+            if cache is not None:
+                cache[int(i)] = fixed
+        spec, masks[j], targets[j, :, 0], com[j] = fixed
         for t in range(t_steps):
             pose, nxt = data["poses"][i, t], data["poses"][i, t + 1]
             view = MaskView((float(pose[0]), float(pose[1])), scale)
-            masks[j, t] = render_mask(spec, pose, view)
-            cpx = view.to_pixels(se2.transform_points(pose, np.array([spec.com_offset])))[0]
-            com[j, t] = (cpx + 0.5) / np.array([128.0, 106.0])
-            for k in range(pairs):
-                if k == 0:
-                    target = nxt
-                else:  # a target near the outcome: the pairing augmentation
-                    target = nxt + np.array([rng.normal(0, 0.02), rng.normal(0, 0.02), rng.normal(0, 0.2)])
+            for k in range(1, pairs):  # targets near the outcome: the pairing augmentation
+                target = nxt + np.array([rng.normal(0, 0.02), rng.normal(0, 0.02), rng.normal(0, 0.2)])
                 targets[j, t, k] = render_mask(spec, target, view)
                 gap = np.array([abs(se2.angle_difference(target[2], nxt[2])), abs(target[0] - nxt[0]),
                                 abs(target[1] - nxt[1])])
@@ -210,7 +231,8 @@ def train(data_path, out, config: TrainConfig | None = None, resume=None,
         start_epoch = int(state["epoch"]) + 1
         history = [tuple(h) for h in state["history"].tolist()]
     rng = np.random.default_rng(config.seed)
-    val_tensors = build_tensors(data, va, config.pairs, np.random.default_rng(config.seed + 1), scale)
+    cache: dict = {}
+    val_tensors = build_tensors(data, va, config.pairs, np.random.default_rng(config.seed + 1), scale, cache)
 
     def loss_of(batch):
         masks, actions, targets, sim, com = (torch.from_numpy(np.asarray(x)) for x in batch)
@@ -227,7 +249,7 @@ def train(data_path, out, config: TrainConfig | None = None, resume=None,
         total, count = 0.0, 0
         for i in range(0, len(order), config.batch):
             idx = order[i:i + config.batch]
-            loss = loss_of(build_tensors(data, idx, config.pairs, rng, scale))
+            loss = loss_of(build_tensors(data, idx, config.pairs, rng, scale, cache))
             opt.zero_grad()
             loss.backward()
             opt.step()
