@@ -22,6 +22,7 @@ import numpy as np
 from pokeplan.explore import ExploreConfig, explore, explore_worker
 from pokeplan.objects import load_object
 from pokeplan.world import WorldConfig
+from _results import RESULTS, save  # noqa: E402 (experiments/ is the script's folder)
 
 
 def main():
@@ -30,6 +31,7 @@ def main():
     ap.add_argument("--samples", type=int, default=600)
     ap.add_argument("--friction-model", default=WorldConfig.friction_model)
     ap.add_argument("--solver-iterations", type=int, default=WorldConfig.solver_iterations)
+    ap.add_argument("--out", default=str(RESULTS / "explore_throughput.json"), help="results JSON")
     args = ap.parse_args()
     spec = load_object(args.object)
     world = WorldConfig(friction_model=args.friction_model, solver_iterations=args.solver_iterations)
@@ -51,6 +53,10 @@ def main():
         print(f"{workers} worker(s), end to end: {s.pushes_per_second:6.1f} pushes/s "
               f"({s.written} samples in {s.seconds:.1f} s)")
     print(f"speed-up with 2 workers: {rates[2] / rates[1]:.2f}x")
+    save(args.out, {"object": spec.name, "samples": args.samples, "friction_model": world.friction_model,
+                    "solver_iterations": world.solver_iterations, "per_worker_pushes_per_s": rate1,
+                    "end_to_end_pushes_per_s": {str(k): v for k, v in rates.items()},
+                    "speedup_2_workers": rates[2] / rates[1]})
 
 
 if __name__ == "__main__":

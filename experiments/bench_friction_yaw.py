@@ -23,6 +23,7 @@ import numpy as np
 from pokeplan import se2
 from pokeplan.objects import PushBounds, load_object
 from pokeplan.world import PushWorld, WorldConfig
+from _results import RESULTS, save  # noqa: E402 (experiments/ is the script's folder)
 
 
 def outcomes(spec, controls, yaws, friction_model):
@@ -57,6 +58,7 @@ def main():
     ap.add_argument("--object", default="box_uniform")
     ap.add_argument("--pushes", type=int, default=200)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", default=str(RESULTS / "friction_yaw.json"), help="results JSON")
     args = ap.parse_args()
     spec = load_object(args.object)
     controls = PushBounds().sample(np.random.default_rng(args.seed), args.pushes)
@@ -72,8 +74,9 @@ def main():
         s["mean_translation_m"] = float(np.hypot(*d[0, :, :2].T).mean())
         report[model] = s
         print(f"{model:8s} " + "  ".join(f"{k}={v:.4f}" for k, v in s.items()))
-    print(json.dumps({"object": args.object, "pushes": args.pushes, "seed": args.seed, "yaws": yaws.tolist(),
-                      "results": report}))
+    out = {"object": args.object, "pushes": args.pushes, "seed": args.seed, "yaws": yaws.tolist(), "results": report}
+    print(json.dumps(out))
+    save(args.out, out)
 
 
 if __name__ == "__main__":

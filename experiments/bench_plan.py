@@ -1,7 +1,8 @@
-"""Planner benchmark: the Kayser planner against OMPL's RRT and SST on fixed queries.
+"""Planner benchmark: the Kayser planner against OMPL's RRT, KPIECE1 and EST on fixed queries
+(OMPL 2.0.1's Python bindings cannot construct SST or PDST).
 
 Usage:
-    python experiments/bench_plan.py [--planners kayser,rrt,sst] [--time-limit 10] [--free 40]
+    python experiments/bench_plan.py [--planners kayser,rrt,kpiece,est] [--time-limit 10] [--free 40]
         [--per-scene 5] [--model box_uniform] [--workers 2] [--json results/bench_plan.json]
 
 Queries (seeded, the same for every planner): ``--free`` queries on the empty
@@ -21,6 +22,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _results import RESULTS, save  # noqa: E402 (experiments/ is the script's folder)
 
 SCENE_QUERIES = {
     "wall_gap": ((-0.25, 0.0, 0.0), (0.25, 0.0, 0.0)),
@@ -99,8 +101,9 @@ def main():
     ap.add_argument("--model", default="box_uniform")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--no-shortcut", action="store_true", help="turn off the Kayser planner's plan shortening")
-    ap.add_argument("--rows", default="results/bench_plan_rows.jsonl", help="rows as they finish (resumable)")
-    ap.add_argument("--json", default=None, help="write all rows and the summary here")
+    ap.add_argument("--rows", default=str(RESULTS / "bench_plan_rows.jsonl"),
+                    help="rows as they finish (resumable)")
+    ap.add_argument("--json", default=str(RESULTS / "bench_plan.json"), help="write the summary here")
     args = ap.parse_args()
     qs = queries(args.free, args.per_scene)
     jobs = [(p, sc, s, g, seed, args.time_limit, args.model, not args.no_shortcut)
@@ -135,8 +138,7 @@ def main():
         print(f"{k}: median time ratio to kayser on {v['queries_solved_by_both']} queries both solved: "
               f"{v['median_speedup']:.1f}x")
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps({"rows": rows, "summary": summary, "speedups": sp}, indent=1))
+        save(args.json, {"summary": summary, "speedups": sp, "rows_file": str(rows_path.name)})
 
 
 if __name__ == "__main__":

@@ -68,7 +68,7 @@ def main():
                 have = len(ds)
         if have < args.samples:
             print(f"[{name}] exploring {args.samples - have} samples into {data}", flush=True)
-            explore(spec, args.samples - have, data, seed=args.seed, workers=2)
+            explore(spec, args.samples, data, seed=args.seed, workers=2)  # samples: the total to reach
         with Dataset.open(data) as ds:
             a = ds.arrays()
         f, d = a["features"][: args.samples], a["displacement"][: args.samples]

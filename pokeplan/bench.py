@@ -25,14 +25,14 @@ from pathlib import Path
 
 import numpy as np
 
-from . import se2
-from .errors import PokeplanError
+from . import se2, validate
+from .errors import InvalidArgument, InvalidArgumentType, PokeplanError
 from .execute import ExecutionOptions, Executor, RunRecord, SimulatedWorld
-from .objects import load_object
+from .objects import ObjectSpec, load_object
 from .scene import Scene, load_scene
 
-__all__ = ["simulate_run", "Trial", "make_trials", "run_trial", "run_bench", "tables", "TOLERANCES",
-           "SCENE_QUERIES", "DEFAULT_OBJECTS", "POLICIES"]
+__all__ = ["simulate_run", "simulated_object", "policy_name", "Trial", "make_trials", "run_trial", "run_bench",
+           "tables", "TOLERANCES", "SCENE_QUERIES", "DEFAULT_OBJECTS", "POLICIES", "TASKS"]
 
 POLICIES = ("kayser", "grp", "pushnet", "kayser_pushnet")
 TOLERANCES = {"pushnet": (0.05, math.radians(10)), "tight": (0.01, math.radians(5))}
@@ -44,6 +44,48 @@ SCENE_QUERIES = {
 SCENE_PUSH_BUDGET = 60  # the detours around obstacles take 20-35 pushes: Push-Net's 25 is for the open table
 DEFAULT_OBJECTS = ("box_uniform", "box_biased", "triangle", "hexagon", "pentagon_biased",
                    "box_biased:box_uniform", "box_corner:box_uniform")
+TASKS = ("reposition", "reorient", "both")
+MAX_TRIALS = 10_000  # per task and object
+MAX_WORKERS = 64
+
+
+def policy_name(policy: str, scorer: str = "model") -> str:
+    """The benchmark policy for a ``policy`` and candidate ``scorer`` ("model" or "pushnet").
+
+    ``scorer`` ranks the Kayser planner's candidates, so it means nothing to GRP or
+    Push-Net's own policy: asking for it there is an error, not a silent no-op.
+    """
+    if policy not in ("kayser", "grp", "pushnet"):
+        raise InvalidArgument(f"policy must be one of kayser, grp, pushnet, got {policy!r:.30}")
+    if scorer not in ("model", "pushnet"):
+        raise InvalidArgument(f"scorer must be 'model' or 'pushnet', got {scorer!r:.30}")
+    if scorer == "pushnet":
+        if policy != "kayser":
+            raise InvalidArgument(f"scorer 'pushnet' ranks the Kayser planner's candidates; policy {policy!r} "
+                                  "has no planner to rank for")
+        return "kayser_pushnet"
+    return policy
+
+
+def simulated_object(object_name=None, model="box_uniform") -> ObjectSpec:
+    """The object a run simulates: ``object_name`` (a name, TOML path or spec), or by default
+    the object ``model`` was trained for."""
+    from .model import load_model
+
+    if object_name is not None:
+        return load_object(object_name)
+    fm = load_model(model)
+    if not fm.object_spec:
+        raise PokeplanError("the model does not say which object it was trained for; give the object")
+    return ObjectSpec.from_dict(fm.object_spec)
+
+
+def _check_footprints(model_spec: ObjectSpec, spec: ObjectSpec):
+    """The planner's footprint must be the simulated object's: a box model cannot plan a triangle."""
+    if not model_spec.same_footprint(spec):
+        raise PokeplanError(f"the model is for {model_spec.name!r}, whose footprint ({len(model_spec.contour.vertices)} "
+                            f"vertices) is not that of the simulated object {spec.name!r} "
+                            f"({len(spec.contour.vertices)} vertices); give a model of {spec.name!r}")
 
 
 def _success_tolerance(task: str, tol: tuple[float, float]) -> tuple[float, float]:
@@ -85,13 +127,19 @@ def simulate_run(goal, start=(0.0, 0.0, 0.0), object_name: str | None = None, mo
     """
     from .collision import CollisionChecker
     from .model import load_model
-    from .objects import ObjectSpec
     from .planner import Planner
     from .policies import GreedyReactivePolicy, run_policy
     from .world import PushWorld
 
     if policy not in POLICIES:
-        raise PokeplanError(f"unknown policy {policy!r}; choose one of {', '.join(POLICIES)}")
+        raise InvalidArgument(f"policy must be one of {', '.join(POLICIES)}, got {policy!r:.30}")
+    if task not in TASKS:
+        raise InvalidArgument(f"task must be one of {', '.join(TASKS)}, got {task!r:.30}")
+    goal, start = validate.pose(goal, "goal"), validate.pose(start, "start")
+    seed = validate.seed(seed)
+    for name, tol in (("success_tolerance", success_tolerance), ("plan_tolerance", plan_tolerance)):
+        if tol is not None and not (isinstance(tol, (tuple, list)) and len(tol) == 2):
+            raise InvalidArgumentType(f"{name} must be (meters, radians) or None")
     net = None
     if policy in ("pushnet", "kayser_pushnet"):
         if pushnet is None:
@@ -99,9 +147,11 @@ def simulate_run(goal, start=(0.0, 0.0, 0.0), object_name: str | None = None, mo
         from . import pushnet as pn
 
         net = pn.load(pushnet) if isinstance(pushnet, (str, Path)) else pushnet
-    scene = scene or Scene()
+    scene = load_scene(scene)
     fm = load_model(model)
-    spec = load_object(object_name) if object_name else ObjectSpec.from_dict(fm.object_spec)
+    spec = simulated_object(object_name, fm)
+    if policy in ("kayser", "kayser_pushnet"):
+        _check_footprints(ObjectSpec.from_dict(fm.object_spec), spec)
     options = options or ExecutionOptions()
     why = CollisionChecker(scene, spec).why_invalid(np.asarray(start, float))
     if why:
@@ -124,8 +174,6 @@ def simulate_run(goal, start=(0.0, 0.0, 0.0), object_name: str | None = None, mo
 
                 extra["scorer"] = PushNetScorer(net, ObjectSpec.from_dict(fm.object_spec))
             planner = Planner(fm, scene, position_tolerance=pt[0], orientation_tolerance=pt[1], **extra)
-            if not np.allclose(planner.spec.contour.vertices, spec.contour.vertices, atol=1e-6):
-                raise PokeplanError(f"model for {fm.object_name!r} has another footprint than object {spec.name!r}")
             ex = Executor(planner, sim.observe, sim.execute,
                           ExecutionOptions(**{**asdict(options), "success_tolerance": success_tolerance or pt}))
             return ex.run(goal, seed=seed)
@@ -169,10 +217,24 @@ def make_trials(tasks, objects, n_trials: int, seed: int = 0, tolerances=("pushn
     Scene trials use the fixed queries of the planner benchmark for each of ``scene_objects``,
     with the trial index as the planner seed.
     """
+    n_trials = validate.integer(n_trials, "n_trials", 1, MAX_TRIALS)
+    seed = validate.seed(seed)
+    tasks, objects, scenes, scene_objects = (_names(v, k) for v, k in (
+        (tasks, "tasks"), (objects, "objects"), (scenes, "scenes"), (scene_objects, "scene_objects")))
+    for t in tolerances:
+        if t not in TOLERANCES:
+            raise InvalidArgument(f"tolerances must be among {', '.join(TOLERANCES)}, got {t!r:.30}")
+    if not tasks and not scenes:
+        raise InvalidArgument("tasks and scenes are both empty: nothing to run")
+    for s in scenes:
+        if s not in SCENE_QUERIES:
+            raise InvalidArgument(f"scenes: unknown scene {s!r:.30}; choose from {', '.join(SCENE_QUERIES)}")
+    for o in [*objects, *(scene_objects if scenes else ())]:  # fail fast on unknown names
+        check_bench_object(o)
     out = []
     for task in tasks:
-        if task not in ("reposition", "reorient", "both"):
-            raise PokeplanError(f"unknown task {task!r}; choose reposition, reorient, both")
+        if task not in TASKS:
+            raise InvalidArgument(f"tasks: unknown task {task!r:.30}; choose from {', '.join(TASKS)}")
         rng = np.random.default_rng([seed, ("reposition", "reorient", "both").index(task)])
         draws = [(rng.uniform(-math.pi, math.pi), rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3),
                   rng.uniform(-math.pi / 2, math.pi / 2)) for _ in range(n_trials)]
@@ -187,6 +249,22 @@ def make_trials(tasks, objects, n_trials: int, seed: int = 0, tolerances=("pushn
         for obj in scene_objects:
             out += [Trial(f"scene:{name}", obj, "pushnet", i, s, g) for i in range(n_trials)]
     return out
+
+
+def _names(value, name: str) -> tuple[str, ...]:
+    if isinstance(value, str) or not hasattr(value, "__iter__") or not all(isinstance(v, str) for v in value):
+        raise InvalidArgumentType(f"{name} must be a list of names, got {value!r:.40}")
+    return tuple(value)
+
+
+def check_bench_object(obj: str) -> None:
+    """Raise unless ``obj`` ("NAME" or "NAME:MODEL") names a loadable object and model of one footprint."""
+    from .model import load_model
+
+    name, _, model = obj.partition(":")
+    spec = load_object(name)
+    fm = load_model(model or name)
+    _check_footprints(ObjectSpec.from_dict(fm.object_spec) if fm.object_spec else spec, spec)
 
 
 def run_trial(args) -> dict:
@@ -216,12 +294,33 @@ def run_trial(args) -> dict:
     return {"key": trial.key, "policy": policy, **asdict(trial), **row}
 
 
+def check_run_args(policies, workers: int = 2, max_pushes: int = 25, pushnet=None):
+    """Validated (policies, workers, max_pushes) of :func:`run_bench`."""
+    policies = _names(policies, "policies")
+    if not policies:
+        raise InvalidArgument("policies is empty")
+    for p in policies:
+        if p not in POLICIES:
+            raise InvalidArgument(f"policies: unknown policy {p!r:.30}; choose from {', '.join(POLICIES)}")
+        if "pushnet" in p and pushnet is None:
+            raise InvalidArgument(f"policy {p} needs Push-Net weights (pushnet=FILE)")
+    if pushnet is not None and not any("pushnet" in p for p in policies):
+        raise InvalidArgument("pushnet weights were given but no policy uses them (pushnet, kayser_pushnet)")
+    return (policies, validate.integer(workers, "workers", 1, MAX_WORKERS),
+            validate.integer(max_pushes, "max_pushes", 1, 10_000))
+
+
 def run_bench(trials, policies, out: Path | None = None, workers: int = 2, max_pushes: int = 25,
               progress: Callable[[dict], None] | None = None, pushnet=None) -> list[dict]:
     """Run every (trial, policy), in parallel, appending rows to ``out`` (JSON lines).
 
     An existing ``out`` is resumed: rows already there are not run again.
     """
+    policies, workers, max_pushes = check_run_args(policies, workers, max_pushes, pushnet)
+    if out is not None:
+        from .files import check_output
+
+        check_output(out, (), "out")
     done: dict[tuple[str, str], dict] = {}
     if out is not None and Path(out).exists():
         for line in Path(out).read_text().splitlines():

@@ -1,22 +1,45 @@
 """The ``pokeplan`` command line: parse, call the library, print.
 
-Every user error becomes one line on stderr and a non-zero exit code
-(2 for bad input, 3 for work that stopped early, 130 for Ctrl-C).
+Every user error becomes one line on stderr and a non-zero exit code:
+2 for bad input, 3 for work that stopped early (the emergency radius, a plan
+that does not reach the goal region, a run that does not reach the goal, an
+exploration that did not write every sample), 4 for a run that lost the
+object (tipped or off the table), 130 for Ctrl-C or SIGTERM.
 """
 
 from __future__ import annotations
 
 import json
+import re
 import sys
 from pathlib import Path
 
 import click
 
-from .errors import ExplorationStopped, PokeplanError
+from .errors import ExplorationStopped, InvalidArgument, InvalidArgumentType, PokeplanError
+
+
+class _Command(click.Command):
+    """A command whose library argument errors name the CLI option: the library says
+    ``time_limit must be > 0``, the command line ``--time-limit must be > 0``."""
+
+    def invoke(self, ctx):
+        try:
+            return super().invoke(ctx)
+        except (InvalidArgument, InvalidArgumentType) as exc:
+            msg = str(exc)
+            for p in ctx.command.params:
+                if isinstance(p, click.Option) and p.name and re.match(rf"{p.name}\b(?![.(])", msg):
+                    flag = max(p.opts, key=len)
+                    raise type(exc)(flag + msg[len(p.name):]) from None
+            raise
 
 
 class _Group(click.Group):
     """Turns library errors into one-line messages instead of tracebacks."""
+
+    command_class = _Command
+    group_class = type  # nested groups (dataset, pushnet) are _Groups too
 
     def invoke(self, ctx):
         try:
@@ -64,7 +87,10 @@ def scenes_cmd(name):
 @main.command()
 @click.option("--object", "object_name", default="box_uniform", show_default=True,
               help="Built-in object name or a .toml spec file.")
-@click.option("--samples", default=3000, show_default=True, type=int, help="Samples to add.")
+@click.option("--samples", default=None, type=int,
+              help="Total samples the file should hold; re-running the same command finishes an interrupted "
+                   "run. [default: 3000]")
+@click.option("--add", "add", default=None, type=int, help="Add this many samples, however many the file holds.")
 @click.option("--out", type=click.Path(dir_okay=False), default=None,
               help="Dataset file (SQLite); an existing file of the same object is resumed. "
                    "[default: data/OBJECT.sqlite]")
@@ -81,36 +107,49 @@ def scenes_cmd(name):
 @click.option("--friction-model", type=click.Choice(["cone", "pyramid"]), default="cone", show_default=True,
               help="Bullet's friction model: cone is nearly isotropic, pyramid depends on world yaw.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
-def explore(object_name, samples, out, seed, workers, gui, plot, beta_max, d_min, d_max, safe_radius,
+def explore(object_name, samples, add, out, seed, workers, gui, plot, beta_max, d_min, d_max, safe_radius,
             emergency_radius, friction_model, as_json):
     """Self-explore pushes in PyBullet and record them in a dataset."""
     from tqdm import tqdm
 
-    from .explore import ExploreConfig, SafeZone
+    from .explore import MAX_SAMPLES, ExploreConfig, SafeZone
     from .explore import explore as run_exploration
+    from .files import check_output, safe_slug
     from .objects import PushBounds, load_object
     from .world import WorldConfig
 
+    if samples is not None and add is not None:
+        raise PokeplanError("give --samples (the total to reach) or --add (samples to add), not both")
+    for flag, n in (("--samples", samples), ("--add", add)):
+        if n is not None and n <= 0:
+            raise PokeplanError(f"{flag} must be positive, got {n}")
+        if n is not None and n > MAX_SAMPLES:
+            raise PokeplanError(f"{flag} must be at most {MAX_SAMPLES}, got {n}")
+    samples = add if add is not None else 3000 if samples is None else samples
     spec = load_object(object_name)
     config = ExploreConfig(
         bounds=PushBounds(beta_max=beta_max, d_min=d_min, d_max=d_max),
         zone=SafeZone(safe_radius=safe_radius, emergency_radius=emergency_radius),
         world=WorldConfig(friction_model=friction_model),
     )
-    out = out or f"data/{spec.name}.sqlite"
+    out = out or f"data/{safe_slug(spec.name)}.sqlite"
+    if plot:
+        check_output(plot, [out], "--plot")
     if gui:
         workers = 1  # one window
-    bar = tqdm(total=samples, unit="push", desc=f"exploring {spec.name}", file=sys.stderr,
+    bar = tqdm(total=samples, unit="push", desc=f"exploring {spec.name}", file=sys.stderr, delay=0.5,
                disable=as_json or None, dynamic_ncols=True)
 
     def progress(sample, counts):
+        if bar.total != counts["requested"]:
+            bar.reset(total=counts["requested"])
         if sample is not None:
             bar.update(1)
         bar.set_postfix(homing=counts["homing"], skipped=counts["skipped"], refresh=False)
 
     try:
         summary = run_exploration(spec, samples, out, seed=seed, workers=workers, config=config, gui=gui,
-                             progress=progress)
+                                  progress=progress, add=add is not None)
     except ExplorationStopped as exc:
         bar.close()
         _print_explore_summary(exc.summary, as_json)
@@ -123,16 +162,19 @@ def explore(object_name, samples, out, seed, workers, gui, plot, beta_max, d_min
         from .plots import plot_exploration
 
         with Dataset.open(out) as ds:
-            s0, n = plot_exploration(ds.spec, ds.arrays(), plot)
+            s0, n = plot_exploration(ds.spec, ds.arrays(), plot, inputs=[out])
         if not as_json:
             click.echo(f"plot: {plot} ({n} pushes at contact s={s0:.3f})")
     if summary.status == "interrupted":
-        sys.exit(130)
+        sys.exit(summary.exit_code)  # 130 after Ctrl-C or SIGTERM
 
 
 def _print_explore_summary(summary, as_json):
     if as_json:
         click.echo(json.dumps(summary.to_dict()))
+        return
+    if summary.run_id is None:  # the file already held the total asked for
+        click.echo(f"{summary.status}: {summary.message}")
         return
     click.echo(
         f"{summary.status}: {summary.written} samples of {summary.object_name} written to {summary.path} "
@@ -159,7 +201,9 @@ def dataset_info(path, as_json):
 
     with Dataset.open(path) as ds:
         a = ds.arrays()
-        info = {"path": str(path), "object": ds.spec.name, "samples": len(ds), "runs": ds.num_runs(),
+        statuses = [r["status"] for r in ds.runs()]  # a killed run reads "aborted"
+        info = {"path": str(path), "object": ds.spec.name, "samples": len(ds), "runs": len(statuses),
+                "run_status": {st: statuses.count(st) for st in sorted(set(statuses))},
                 "homing": int(a["homing"].sum()), "meta": {k: v for k, v in ds.meta().items() if k != "object_spec"}}
         if len(ds):
             d = a["displacement"]
@@ -203,7 +247,7 @@ def dataset_plot(path, out, contact):
     with Dataset.open(path) as ds:
         if len(ds) == 0:
             raise PokeplanError(f"{path} holds no samples")
-        s0, n = plot_exploration(ds.spec, ds.arrays(), out, contact_s=contact)
+        s0, n = plot_exploration(ds.spec, ds.arrays(), out, contact_s=contact, inputs=[path])
     click.echo(f"wrote {out}: {n} pushes at contact s={s0:.3f}")
 
 
@@ -237,37 +281,37 @@ def _metrics_table(rows: dict) -> str:
 @main.command()
 @click.argument("data", type=click.Path())
 @click.option("--out", type=click.Path(), required=True, help="Model file to write (.safetensors).")
-@click.option("--epochs", default=800, show_default=True, type=int, help="Most epochs (early stopping ends sooner).")
+@click.option("--epochs", "max_epochs", default=800, show_default=True, type=int,
+              help="Most epochs (early stopping ends sooner).")
 @click.option("--patience", default=60, show_default=True, type=int, help="Epochs without validation gain.")
 @click.option("--hidden", default="100", show_default=True, help="Hidden widths, e.g. 100 or 128,128.")
 @click.option("--activation", type=click.Choice(["relu", "tanh", "elu"]), default="relu", show_default=True)
 @click.option("--eta", default=0.5, show_default=True, type=float, help="Orientation weight of the SE(2) loss.")
-@click.option("--lr", default=1e-3, show_default=True, type=float, help="Adam learning rate.")
+@click.option("--lr", "learning_rate", default=1e-3, show_default=True, type=float, help="Adam learning rate.")
 @click.option("--weight-decay", default=0.0, show_default=True, type=float)
 @click.option("--batch-size", default=64, show_default=True, type=int)
-@click.option("--search", "n_search", default=0, type=int, help="Run N hyperopt TPE trials first.")
+@click.option("--search", "n_trials", default=0, type=int, help="Run N hyperopt TPE trials first.")
 @click.option("--seed", default=0, show_default=True, type=int, help="Split, initialisation and search seed.")
 @click.option("--plot", type=click.Path(dir_okay=False), default=None, help="Learning curves and predictions PNG.")
 @click.option("--json", "as_json", is_flag=True, help="Print the metrics as JSON.")
-def fit(data, out, epochs, patience, hidden, activation, eta, lr, weight_decay, batch_size, n_search, seed, plot,
-        as_json):
+def fit(data, out, max_epochs, patience, hidden, activation, eta, learning_rate, weight_decay, batch_size, n_trials,
+        seed, plot, as_json):
     """Train a forward model on an exploration dataset."""
     from tqdm import tqdm
 
     from . import model as fm
+    from .files import check_output
 
-    out_path = Path(out)
-    if out_path.is_dir():
-        raise PokeplanError(f"--out {out} is a directory; give a file name such as model.safetensors")
-    if out_path.parent and not out_path.parent.exists():
-        raise PokeplanError(f"--out: directory {out_path.parent} does not exist")
-    config = fm.ModelConfig(hidden=_parse_hidden(hidden), activation=activation, eta=eta, learning_rate=lr,
-                            weight_decay=weight_decay, batch_size=batch_size, max_epochs=epochs, patience=patience)
+    out_path = fm.check_model_output(out, inputs=(data,))
+    if plot:
+        check_output(plot, (data, out), "--plot")
+    config = fm.ModelConfig(hidden=_parse_hidden(hidden), activation=activation, eta=eta, learning_rate=learning_rate,
+                            weight_decay=weight_decay, batch_size=batch_size, max_epochs=max_epochs, patience=patience)
     spec, a, ids = _load_training_data(data)
     fm.check_training_data(a["features"], a["displacement"], ids)
     quiet = as_json or None
-    if n_search > 0:
-        bar = tqdm(total=n_search, desc="hyperopt", unit="trial", file=sys.stderr, disable=quiet)
+    if n_trials != 0:
+        bar = tqdm(total=max(n_trials, 0), desc="hyperopt", unit="trial", file=sys.stderr, delay=0.5, disable=quiet)
         best_so_far = [float("inf")]
 
         def on_trial(t):
@@ -275,7 +319,7 @@ def fit(data, out, epochs, patience, hidden, activation, eta, lr, weight_decay, 
             bar.update(1)
             bar.set_postfix(best=f"{best_so_far[0]:.4f}", refresh=False)
 
-        result, trials = fm.search(a["features"], a["displacement"], n_search, seed=seed, base=config,
+        result, trials = fm.search(a["features"], a["displacement"], n_trials, seed=seed, base=config,
                                    object_spec=spec.to_dict(), object_ids=ids, on_trial=on_trial)
         bar.close()
         if not as_json:
@@ -288,7 +332,7 @@ def fit(data, out, epochs, patience, hidden, activation, eta, lr, weight_decay, 
                            f"{t.config.weight_decay:12.2e} {t.config.batch_size:5d} {t.val_loss:9.5f} "
                            f"{t.best_epoch:5d} {t.seconds:6.1f}{mark}")
     else:
-        bar = tqdm(total=epochs, desc="fit", unit="epoch", file=sys.stderr, disable=quiet)
+        bar = tqdm(total=max_epochs, desc="fit", unit="epoch", file=sys.stderr, delay=0.5, disable=quiet)
 
         def progress(epoch, train, val):
             bar.update(1)
@@ -298,12 +342,12 @@ def fit(data, out, epochs, patience, hidden, activation, eta, lr, weight_decay, 
                         object_ids=ids, progress=progress)
         bar.close()
     result.model.meta["dataset"] = str(data)
-    result.model.save(out_path)
+    result.model.save(out_path, inputs=(data,))
     if plot:
         from .plots import plot_fit
 
         plot_fit(result, plot, title=f"{spec.name}: {'x'.join(map(str, result.model.config.hidden))} "
-                                     f"{result.model.config.activation}, test split")
+                                     f"{result.model.config.activation}, test split", inputs=(data, out_path))
     if as_json:
         click.echo(json.dumps({"model": str(out_path), **result.test.to_dict(), "seconds": result.seconds,
                                "best_epoch": result.best_epoch, "config": result.model.config.to_dict(),
@@ -325,21 +369,21 @@ def evaluate(model_path, data, as_json, plot, force):
     """Score a forward model (name or file) on a dataset of its object."""
     from . import model as fm
 
+    from .files import check_output
+
+    inputs = [p for p in (model_path, data) if Path(p).is_file()]
+    if plot:
+        check_output(plot, inputs, "--plot")
     model = fm.load_model(model_path)
     spec, a, ids = _load_training_data(data)
     fm.check_training_data(a["features"], a["displacement"], ids, min_samples=10)
-    same = json.dumps(model.object_spec, sort_keys=True) == spec.fingerprint()
-    if not same and not force:
-        what = (f"object {spec.name!r}" if spec.name != model.object_name
-                else f"a different spec of {spec.name!r}")
-        raise PokeplanError(f"model {model_path} was trained for {model.object_name!r}, the dataset holds {what} "
-                            "(--force evaluates anyway)")
+    fm.check_same_object(model, spec, force=force, what=f"model {model_path}")
     metrics, base = fm.evaluate(model, a["features"], a["displacement"])
     if plot:
         from .plots import plot_predictions
 
         plot_predictions(model.predict(a["features"]), a["displacement"], plot,
-                         title=f"{model.object_name} model on {data} ({metrics.n} samples)")
+                         title=f"{model.object_name} model on {data} ({metrics.n} samples)", inputs=inputs)
     if as_json:
         click.echo(json.dumps({"model": str(model_path), "dataset": str(data), **metrics.to_dict(),
                                "baselines": {k: v.to_dict() for k, v in base.items()}}))
@@ -421,8 +465,14 @@ def plan(goal, start, model_name, scene, planner_name, time_limit, max_iteration
     from .planner import Planner
     from .scene import load_scene
 
+    from .files import check_output
+
     goal_pose = parse_pose(goal, "--goal")
     start_pose = parse_pose(start, "--start")
+    if plot:
+        check_output(plot, [p for p in (model_name, scene, pushnet_path) if p and Path(p).is_file()], "--plot")
+    if pushnet_path and scorer != "pushnet":
+        raise PokeplanError("--pushnet is used only with --scorer pushnet")
     sc = load_scene(scene)
     extra = {}
     if scorer == "pushnet":
@@ -433,7 +483,8 @@ def plan(goal, start, model_name, scene, planner_name, time_limit, max_iteration
     if plot:
         from .plots import plot_plan
 
-        plot_plan(result, sc, planner.spec, plot)
+        plot_plan(result, sc, planner.spec, plot,
+                  inputs=[p for p in (model_name, scene, pushnet_path) if p and Path(p).is_file()])
     if as_json:
         click.echo(json.dumps(result.to_dict()))
     else:
@@ -469,8 +520,9 @@ def run_cmd(goal, start, object_name, model_name, scene, policy, scorer, pushnet
             position_threshold, orientation_threshold, position_tolerance, orientation_tolerance, plan_time_limit,
             as_json, plot, gui, record):
     """Push the simulated object to --goal in closed loop (plan, follow, replan on deviation)."""
-    from .bench import simulate_run
+    from .bench import policy_name, simulate_run, simulated_object
     from .execute import ExecutionOptions
+    from .files import check_output
     from .scene import load_scene
 
     goal_pose, start_pose = parse_pose(goal, "--goal"), parse_pose(start, "--start")
@@ -478,26 +530,24 @@ def run_cmd(goal, start, object_name, model_name, scene, policy, scorer, pushnet
     options = ExecutionOptions(position_threshold=position_threshold, orientation_threshold=orientation_threshold,
                                max_pushes=max_pushes, plan_time_limit=plan_time_limit)
     frames = [] if record else None
-    if policy == "kayser" and scorer == "pushnet":
-        policy = "kayser_pushnet"
+    policy = policy_name(policy, scorer)
+    if pushnet_path and "pushnet" not in policy:
+        raise PokeplanError("--pushnet is used only by --policy pushnet or --scorer pushnet")
+    inputs = [p for p in (model_name, scene, object_name, pushnet_path) if p and Path(str(p)).is_file()]
+    for opt, path in (("--plot", plot), ("--record", record)):
+        if path:
+            check_output(path, inputs, opt)
     rec = simulate_run(goal_pose, start_pose, object_name, model_name, sc, policy, "both", seed,
                        plan_tolerance=(position_tolerance, orientation_tolerance), options=options, gui=gui,
                        on_frame=frames.append if frames is not None else None, pushnet=pushnet_path)
     if record:
         from .plots import save_gif
 
-        save_gif(frames, record)
+        save_gif(frames, record, inputs=inputs)
     if plot:
-        from .objects import load_object
         from .plots import plot_run
 
-        spec = load_object(object_name) if object_name else None
-        if spec is None:
-            from .model import load_model
-            from .objects import ObjectSpec
-
-            spec = ObjectSpec.from_dict(load_model(model_name).object_spec)
-        plot_run(rec, sc, spec, plot)
+        plot_run(rec, sc, simulated_object(object_name, model_name), plot, inputs=inputs)
     if as_json:
         click.echo(json.dumps(rec.to_dict()))
     else:
@@ -520,7 +570,7 @@ def run_cmd(goal, start, object_name, model_name, scene, policy, scorer, pushnet
 @click.option("--policies", default="kayser,grp", show_default=True,
               help="kayser, grp, pushnet, kayser_pushnet (the last two need --pushnet).")
 @click.option("--pushnet", "pushnet_path", type=click.Path(), default=None, help="Push-Net weights.")
-@click.option("--trials", default=20, show_default=True, type=int, help="Trials per task and object.")
+@click.option("--trials", "n_trials", default=20, show_default=True, type=int, help="Trials per task and object.")
 @click.option("--scenes", default="", help="Obstacle scenes too: wall_gap,u_trap,clutter.")
 @click.option("--scene-objects", default="box_uniform", show_default=True, help="Objects for the scene trials.")
 @click.option("--tight", is_flag=True, help="Also score at the tight tolerance (±1 cm, ±5°).")
@@ -530,7 +580,7 @@ def run_cmd(goal, start, object_name, model_name, scene, policy, scorer, pushnet
               help="Directory for rows.jsonl (resumable) and tables.md.")
 @click.option("--quick", is_flag=True, help="A smoke-test size: 2 trials, two objects.")
 @click.option("--json", "as_json", is_flag=True, help="Print all rows as JSON.")
-def bench(tasks, objects, policies, pushnet_path, trials, scenes, scene_objects, tight, seed, workers, out, quick,
+def bench(tasks, objects, policies, pushnet_path, n_trials, scenes, scene_objects, tight, seed, workers, out, quick,
           as_json):
     """Push-Net's protocol (Tables I-III) for the Kayser planner and GRP, in PyBullet."""
     from tqdm import tqdm
@@ -539,40 +589,24 @@ def bench(tasks, objects, policies, pushnet_path, trials, scenes, scene_objects,
 
     task_list = [t for t in tasks.split(",") if t]
     policy_list = [p for p in policies.split(",") if p]
-    for p in policy_list:
-        if p not in bm.POLICIES:
-            raise PokeplanError(f"unknown policy {p!r}; choose from {', '.join(bm.POLICIES)}")
-        if "pushnet" in p and not pushnet_path:
-            raise PokeplanError(f"policy {p} needs --pushnet FILE")
+    obj_list = objects.split(",") if objects else list(bm.DEFAULT_OBJECTS)
+    scene_list = [s for s in scenes.split(",") if s]
+    if quick:
+        n_trials, obj_list = 2, obj_list[:2]
+    tols = ("pushnet", "tight") if tight else ("pushnet",)
+    trial_list = bm.make_trials(task_list, obj_list, n_trials, seed, tols, scene_list,
+                                [o for o in scene_objects.split(",") if o])
+    bm.check_run_args(policy_list, workers, pushnet=pushnet_path)
     if pushnet_path:
         from . import pushnet as pn
 
         pn.load(pushnet_path)  # fail fast on a bad or unsafe file
-    obj_list = objects.split(",") if objects else list(bm.DEFAULT_OBJECTS)
-    scene_list = [s for s in scenes.split(",") if s]
-    for s in scene_list:
-        if s not in bm.SCENE_QUERIES:
-            raise PokeplanError(f"unknown scene {s!r}; choose from {', '.join(bm.SCENE_QUERIES)}")
-    if quick:
-        trials, obj_list = 2, obj_list[:2]
-    if trials <= 0:
-        raise PokeplanError(f"--trials must be positive, got {trials}")
-    from .model import load_model
-    from .objects import load_object
-
-    for o in obj_list:  # fail fast on unknown names
-        name, _, model = o.partition(":")
-        load_object(name)
-        load_model(model or name)
-    tols = ("pushnet", "tight") if tight else ("pushnet",)
-    trial_list = bm.make_trials(task_list, obj_list, trials, seed, tols, scene_list,
-                                [o for o in scene_objects.split(",") if o])
     out_dir = Path(out)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise PokeplanError(f"cannot create {out_dir}: {exc.strerror}") from None
-    bar = tqdm(total=len(trial_list) * len(policy_list), desc="bench", unit="run", file=sys.stderr,
+    bar = tqdm(total=len(trial_list) * len(policy_list), desc="bench", unit="run", file=sys.stderr, delay=0.5,
                disable=as_json or None)
     rows = bm.run_bench(trial_list, policy_list, out_dir / "rows.jsonl", workers=workers,
                         progress=lambda r: bar.update(1), pushnet=pushnet_path)
@@ -614,9 +648,11 @@ def pushnet_collect(sequences, steps, out, seed):
 
     from .pushnet.training import collect
 
-    bar = tqdm(total=sequences, desc="collect", unit="seq", file=sys.stderr)
-    collect(sequences, out, seed=seed, steps=steps, progress=lambda i: bar.update(1))
-    bar.close()
+    bar = tqdm(total=max(sequences, 0), desc="collect", unit="seq", file=sys.stderr, delay=0.5)
+    try:
+        collect(sequences, out, seed=seed, steps=steps, progress=lambda i: bar.update(1))
+    finally:
+        bar.close()
     click.echo(f"wrote {out}: {sequences} sequences of {steps} pushes")
 
 
@@ -638,14 +674,16 @@ def pushnet_train(data, out, variant, epochs, batch, pairs, lr, seed, resume):
     from .pushnet.training import TrainConfig, train
 
     cfg = TrainConfig(variant=variant, epochs=epochs, batch=batch, pairs=pairs, learning_rate=lr, seed=seed)
-    bar = tqdm(total=epochs, desc="train", unit="epoch", file=sys.stderr)
+    bar = tqdm(total=epochs, desc="train", unit="epoch", file=sys.stderr, delay=0.5)
 
     def progress(epoch, tr, va):
         bar.update(1)
         bar.set_postfix(train=f"{tr:.4f}", val=f"{va:.4f}", refresh=False)
 
-    _, history = train(data, out, cfg, resume=resume, progress=progress)
-    bar.close()
+    try:
+        _, history = train(data, out, cfg, resume=resume, progress=progress)
+    finally:
+        bar.close()  # ends the bar's line, so that an error message gets a line of its own
     click.echo(f"wrote {out} ({variant}); last epoch train loss {history[-1][1]:.4f}, validation {history[-1][2]:.4f}")
 
 

@@ -27,3 +27,17 @@ class ExplorationStopped(PokeplanError):
 
 class MissingDependency(PokeplanError):
     """An optional package needed for this feature is not installed."""
+
+
+class InvalidArgument(PokeplanError, ValueError):
+    """An argument of the right type with a value the library cannot use (a negative seed,
+    a NaN tolerance, a size past its bound). The message names the argument as Python calls it."""
+
+
+class InvalidArgumentType(PokeplanError, TypeError):
+    """An argument of the wrong type (a pose given as a string, a float sample count)."""
+
+
+class OutputIsInput(PokeplanError):
+    """An output path that is one of the command's inputs, or an existing dataset that a
+    non-dataset writer would replace."""

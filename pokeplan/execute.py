@@ -29,13 +29,16 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import se2
-from .errors import PokeplanError
+from .errors import InvalidArgumentType, PokeplanError
 from .objects import ObjectSpec, Push
 from .planner import GoalRegion, Plan, Planner
+from . import validate
+from .validate import integer, number
 
 __all__ = ["ExecutionOptions", "Step", "RunRecord", "Executor", "ObjectLost", "SimulatedWorld", "REASONS"]
 
 REASONS = ("goal_reached", "budget", "plan_failed", "object_lost")
+MAX_PUSHES = 10_000  # a push budget per run
 
 
 class ObjectLost(PokeplanError):
@@ -66,12 +69,16 @@ class ExecutionOptions:
     success_tolerance: tuple[float, float] | None = None
 
     def __post_init__(self):
-        if self.max_pushes <= 0:
-            raise PokeplanError(f"the push budget must be positive, got {self.max_pushes}")
-        if self.position_threshold <= 0 or self.orientation_threshold <= 0:
-            raise PokeplanError("replanning thresholds must be positive")
-        if self.plan_time_limit <= 0:
-            raise PokeplanError(f"the planning time limit must be positive, got {self.plan_time_limit}")
+        integer(self.max_pushes, "max_pushes", 1, MAX_PUSHES)
+        number(self.position_threshold, "position_threshold", 0.0, 1.0, low_open=True, unit="m")
+        number(self.orientation_threshold, "orientation_threshold", 0.0, math.pi, low_open=True, unit="rad")
+        number(self.plan_time_limit, "plan_time_limit", 0.0, 3600.0, low_open=True, unit="s")
+        if self.success_tolerance is not None:
+            tol = self.success_tolerance
+            if not (isinstance(tol, (tuple, list)) and len(tol) == 2):
+                raise InvalidArgumentType("success_tolerance must be (meters, radians) or None")
+            number(tol[0], "success_tolerance[0]", 0.0, 1.0, low_open=True, unit="m")
+            number(tol[1], "success_tolerance[1]", 0.0, math.pi, low_open=True, unit="rad")
 
 
 @dataclass(frozen=True)
@@ -136,13 +143,24 @@ class Executor:
 
     def __init__(self, planner: Planner, observe: Callable[[], np.ndarray], execute: Callable[[Push], None],
                  options: ExecutionOptions | None = None):
+        if not isinstance(planner, Planner):
+            raise InvalidArgumentType(f"planner must be a Planner, got {type(planner).__name__}")
+        if not callable(observe) or not callable(execute):
+            raise InvalidArgumentType("observe and execute must be callables: observe() -> (x, y, theta), "
+                                      "execute(push) -> None")
+        if options is not None and not isinstance(options, ExecutionOptions):
+            raise InvalidArgumentType(f"options must be ExecutionOptions, got {type(options).__name__}")
         self.planner = planner
-        self.observe = observe
+        self._observe_raw = observe
         self.execute = execute
         self.options = options or ExecutionOptions()
         self.spec: ObjectSpec = planner.spec
         o = planner.options
         self.goal_tolerances = self.options.success_tolerance or (o.position_tolerance, o.orientation_tolerance)
+
+    def observe(self) -> np.ndarray:
+        """The world's pose, checked: a tracker that returns no pose is a PokeplanError, not a crash."""
+        return validate.pose(self._observe_raw(), "observe()")
 
     def _push(self, pose, control) -> Push:
         o = self.planner.options
@@ -152,9 +170,10 @@ class Executor:
         """Push the object to ``goal`` (3,); see :class:`RunRecord` for what comes back."""
         opt = self.options
         t0 = time.perf_counter()
-        goal = np.asarray(goal, float)
+        goal = validate.pose(goal, "goal")
+        seed = validate.seed(seed)
         region = GoalRegion(tuple(goal), *self.goal_tolerances)
-        start = np.asarray(self.observe(), float)
+        start = self.observe()
         pose = start
         steps: list[Step] = []
         plans: list[Plan] = []

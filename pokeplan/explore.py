@@ -11,26 +11,41 @@ Each worker owns a PyBullet world and an ``np.random.Generator``; with
 several workers, processes send samples to the one writer (the caller).
 Worker seeds come from ``np.random.SeedSequence([seed, run_index])``, so a
 resumed run explores new pushes and the same command gives the same samples.
+
+``samples`` is the total the file should hold: running the same call again
+after a crash, a kill or an emergency stop finishes the job instead of
+repeating it (``add=True`` adds ``samples`` more). A worker process that ends
+without finishing stops the run ("worker_lost", ExplorationStopped); SIGTERM
+stops it like Ctrl-C ("interrupted"); the rows written are always kept.
 """
 
 from __future__ import annotations
 
 import math
 import multiprocessing as mp
-import os
+import multiprocessing.connection as mp_connection
+import pickle
 import queue as queue_mod
+import signal
+import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from . import validate
 from .dataset import Dataset, Sample
-from .errors import ExplorationStopped, PokeplanError
+from .errors import DatasetError, ExplorationStopped, InvalidArgument, InvalidArgumentType, PokeplanError
 from .objects import ObjectSpec, PushBounds
 from .world import PushWorld, WorldConfig
 
-__all__ = ["SafeZone", "ExploreConfig", "ExploreSummary", "sample_push", "explore_worker", "explore"]
+__all__ = ["SafeZone", "ExploreConfig", "ExploreSummary", "sample_push", "explore_worker", "explore",
+           "MAX_SAMPLES", "MAX_WORKERS", "MAX_SEED"]
+
+MAX_SAMPLES = 1_000_000_000  # about 80 days at 140 pushes/s; SQLite's integers end at 2**63
+MAX_WORKERS = 64  # one PyBullet process each
+MAX_SEED = validate.MAX_SEED  # 2**63 - 1: stored in an SQLite INTEGER
 
 
 @dataclass(frozen=True)
@@ -43,12 +58,19 @@ class SafeZone:
     return_cone: float = math.pi / 4
 
     def __post_init__(self):
+        try:
+            cx, cy = self.centre
+        except (TypeError, ValueError):
+            raise InvalidArgumentType(f"centre must be a point (x, y) in meters, got {self.centre!r:.40}") from None
+        for name, v in (("centre x", cx), ("centre y", cy), ("safe_radius", self.safe_radius),
+                        ("emergency_radius", self.emergency_radius), ("return_cone", self.return_cone)):
+            validate.number(v, name)  # a number, finite
         if not (0 < self.safe_radius < self.emergency_radius):
-            raise PokeplanError(
+            raise InvalidArgument(
                 f"need 0 < safe_radius < emergency_radius, got {self.safe_radius} and {self.emergency_radius}"
             )
         if not (0 < self.return_cone <= math.pi / 2):
-            raise PokeplanError(f"return_cone must be in (0, pi/2] rad, got {self.return_cone}")
+            raise InvalidArgument(f"return_cone must be in (0, pi/2] rad, got {self.return_cone}")
 
     def distance(self, pose) -> float:
         return float(math.hypot(pose[0] - self.centre[0], pose[1] - self.centre[1]))
@@ -88,6 +110,13 @@ class ExploreConfig:
     zone: SafeZone = field(default_factory=SafeZone)
     world: WorldConfig = field(default_factory=WorldConfig)
 
+    def __post_init__(self):
+        for name, kind in (("bounds", PushBounds), ("zone", SafeZone), ("world", WorldConfig)):
+            if not isinstance(getattr(self, name), kind):
+                raise InvalidArgumentType(f"{name} must be a {kind.__name__}, got {getattr(self, name)!r:.60}")
+        for name in ("beta_max", "d_min", "d_max"):  # PushBounds checks their order, not that they are finite
+            validate.number(getattr(self.bounds, name), f"bounds.{name}")
+
     def to_dict(self) -> dict:
         return {"bounds": asdict(self.bounds), "zone": asdict(self.zone), "world": asdict(self.world)}
 
@@ -96,7 +125,7 @@ class ExploreConfig:
 class WorkerEvent:
     """What a worker reports: a sample, a skipped push, or its end."""
 
-    kind: str  # "sample" | "skipped" | "done" | "stopped" | "error"
+    kind: str  # "sample" | "skipped" | "done" | "stopped" | "error"; the writer's own: "lost"
     worker: int
     sample: Sample | None = None
     message: str = ""
@@ -143,53 +172,90 @@ def explore_worker(spec: ObjectSpec, n: int, seed_seq: np.random.SeedSequence, w
     yield WorkerEvent("done", worker)
 
 
-def _worker_main(spec_dict, n, seed_seq, worker, config, out_q):
-    """Process entry point: stream a worker's events into ``out_q``.
+def _worker_main(spec_dict, n, seed_seq, worker, config, conn):
+    """Process entry point: send a worker's events down its own pipe ``conn``.
 
-    Ends by itself when the writer process dies (a killed parent does not
-    take daemon children with it).
+    Each worker has a pipe of its own, so a worker killed in the middle of a
+    message harms no other worker's messages, and the writer reads the end
+    of the pipe when the worker ends, however it ends. A sender thread
+    writes the pipe, so the simulation does not wait for the writer. A worker
+    ends by itself when the writer process dies (a killed parent does not
+    take daemon children with it): the sender finds the pipe closed.
     """
-    parent = os.getppid()
+    outbox: queue_mod.Queue = queue_mod.Queue(maxsize=256)
+    gone = threading.Event()
 
-    def put(ev) -> bool:
-        while True:
+    def sender():
+        while (ev := outbox.get()) is not None:
             try:
-                out_q.put(ev, timeout=1.0)
+                conn.send(ev)
+            except OSError:  # BrokenPipeError and the like: the writer is gone
+                gone.set()
+                return
+
+    thread = threading.Thread(target=sender, name="pokeplan-sender", daemon=True)
+    thread.start()
+
+    def send(ev) -> bool:
+        while not gone.is_set():
+            try:
+                outbox.put(ev, timeout=0.5)
                 return True
             except queue_mod.Full:
-                if os.getppid() != parent:
-                    return False
+                pass
+        return False
 
     try:
         spec = ObjectSpec.from_dict(spec_dict)
         for ev in explore_worker(spec, n, seed_seq, worker, config):
-            if os.getppid() != parent or not put(ev):
-                out_q.cancel_join_thread()  # nobody will read what is buffered: do not wait at exit
+            if not send(ev):
                 return
     except KeyboardInterrupt:
         pass
     except Exception as exc:  # reported to the writer, which stops the run
-        put(WorkerEvent("error", worker, message=f"{type(exc).__name__}: {exc}"))
+        send(WorkerEvent("error", worker, message=f"{type(exc).__name__}: {exc}"))
+    finally:
+        if not gone.is_set():
+            send(None)
+            thread.join()
+        conn.close()
 
 
 @dataclass(frozen=True)
 class ExploreSummary:
-    """What an exploration run did."""
+    """What an exploration run did.
+
+    ``written``: samples this run wrote (counted in the file); ``requested``:
+    how many it was to write; ``target``: the total the file was to reach.
+    ``run_id`` is None when the file already held ``target`` samples (no run).
+    """
 
     path: str
     object_name: str
-    run_id: int
+    run_id: int | None
     written: int
     total_in_file: int
     homing: int
     skipped: int
     seconds: float
-    status: str  # "complete" | "stopped" | "interrupted"
+    status: str  # "complete" | "stopped" | "interrupted" | "worker_lost" | "error" (dataset.RUN_STATUSES)
     message: str = ""
+    requested: int = 0
+    target: int = 0
+    interrupted_by: str = ""  # "SIGINT" (Ctrl-C) or "SIGTERM" when status is "interrupted"
 
     @property
     def pushes_per_second(self) -> float:
         return (self.written + self.skipped) / self.seconds if self.seconds > 0 else 0.0
+
+    @property
+    def exit_code(self) -> int:
+        """The CLI's: 0 complete, 130 interrupted (Ctrl-C or SIGTERM), 3 stopped early, 2 failed."""
+        if self.status == "complete":
+            return 0
+        if self.status == "interrupted":
+            return 130
+        return 3 if self.status in ("stopped", "worker_lost") else 2
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -197,37 +263,76 @@ class ExploreSummary:
         return d
 
 
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread so that it unwinds like Ctrl-C."""
+
+
+def _split(n: int, workers: int) -> list[int]:
+    return [n // workers + (1 if i < n % workers else 0) for i in range(workers)]
+
+
 def explore(spec: ObjectSpec, samples: int, out, seed: int = 0, workers: int = 1,
             config: ExploreConfig | None = None, gui: bool = False,
-            progress: Callable[[Sample | None, dict], None] | None = None) -> ExploreSummary:
-    """Explore ``samples`` pushes of ``spec`` and append them to the dataset at ``out``.
+            progress: Callable[[Sample | None, dict], None] | None = None, add: bool = False) -> ExploreSummary:
+    """Explore pushes of ``spec`` until the dataset at ``out`` holds ``samples`` samples.
+
+    ``samples`` is the total to reach: a new file gets ``samples``; an
+    existing file of the same object is resumed with a new run that adds
+    what is missing, so calling again after a crash, a kill or a stop
+    finishes the job, and a file that already holds ``samples`` is left as
+    it is (status "complete", ``run_id`` None). With ``add=True``,
+    ``samples`` more are added whatever the file holds.
 
     Args:
-        spec: the object. samples: valid samples to add. out: dataset path;
-            an existing file of the same object is resumed (appended to).
-        seed: run seed. workers: processes, each with its own PyBullet world.
-        progress: called after every event with the new sample (or None) and
-            running counts ``{"written", "homing", "skipped"}``.
-    Returns the summary; an emergency stop writes what was explored and raises
-    ExplorationStopped with the summary attached as ``exc.summary``.
+        spec: the object. samples: the total to reach (``add=True``: the
+            number to add), 1 to MAX_SAMPLES. out: dataset path.
+        seed: run seed, 0 to 2**63 - 1. workers: processes, each with its own
+            PyBullet world, 1 to MAX_WORKERS (the samples depend on both).
+        progress: called once at the start with ``(None, counts)`` and after
+            every event with the new sample (or None) and running counts
+            ``{"written", "homing", "skipped", "requested", "existing"}``
+            (``requested``: samples this run is to add; ``existing``: samples
+            the file held before).
+    Returns the summary (status "complete", or "interrupted" after Ctrl-C or
+    SIGTERM: the samples written are kept). The file is checked before
+    anything is written; a damaged file, one of another object or one that
+    another process is writing raises DatasetError and is left untouched.
+    An emergency stop, or a worker process that ends without finishing (a
+    kill), stops the run, keeps what it wrote and raises ExplorationStopped
+    with the summary as ``exc.summary`` (status "stopped" or "worker_lost");
+    a worker's error raises PokeplanError (status "error").
     """
-    if samples <= 0:
-        raise PokeplanError(f"--samples must be positive, got {samples}")
-    if workers <= 0:
-        raise PokeplanError(f"--workers must be positive, got {workers}")
+    samples = validate.integer(samples, "samples", 1, MAX_SAMPLES)
+    workers = validate.integer(workers, "workers", 1, MAX_WORKERS)
+    seed = validate.seed(seed)
     if gui and workers > 1:
-        raise PokeplanError("--gui works with one worker only")
-    config = config or ExploreConfig()
+        raise InvalidArgument("--gui works with one worker only")
+    config = ExploreConfig() if config is None else config
+    if not isinstance(config, ExploreConfig):
+        raise InvalidArgumentType(f"config must be an ExploreConfig, got {config!r:.60}")
     if gui:
         from .world import require_display
 
         require_display()
     ds = Dataset.create(out, spec)
-    run_id = ds.begin_run(seed, workers, samples, config.to_dict())
+    try:
+        have = len(ds)
+        need = samples if add else samples - have
+        target = have + need
+        if need <= 0:
+            ds.close()
+            return ExploreSummary(str(out), spec.name, None, 0, have, 0, 0, 0.0, "complete",
+                                  f"{out} already holds {have} samples, the {samples} asked for: nothing to add",
+                                  requested=0, target=samples)
+        run_id = ds.begin_run(seed, workers, need, config.to_dict())
+    except BaseException:
+        ds.close()
+        raise
     seeds = np.random.SeedSequence([seed, run_id]).spawn(workers)
-    quota = [samples // workers + (1 if i < samples % workers else 0) for i in range(workers)]
-    counts = {"written": 0, "homing": 0, "skipped": 0}
-    status, message = "complete", ""
+    quota = _split(need, workers)
+    counts = {"written": 0, "homing": 0, "skipped": 0, "requested": need, "existing": have}
+    per_worker = [0] * workers
+    status, message, interrupted_by = "complete", "", ""
     t0 = time.perf_counter()
 
     def handle(ev: WorkerEvent) -> bool:
@@ -237,66 +342,130 @@ def explore(spec: ObjectSpec, samples: int, out, seed: int = 0, workers: int = 1
             ds.append(run_id, ev.sample)
             counts["written"] += 1
             counts["homing"] += int(ev.sample.homing)
+            per_worker[ev.worker] += 1
         elif ev.kind == "skipped":
             counts["skipped"] += 1
-        elif ev.kind in ("stopped", "error"):
-            status, message = ("stopped" if ev.kind == "stopped" else "error"), f"worker {ev.worker}: {ev.message}"
+        elif ev.kind in ("stopped", "error", "lost"):
+            status = {"stopped": "stopped", "error": "error", "lost": "worker_lost"}[ev.kind]
+            message = f"worker {ev.worker}: {ev.message}"
+            if ev.kind == "lost":
+                message += f", after {per_worker[ev.worker]} of its {quota[ev.worker]} samples"
             return False
         if progress is not None:
             progress(ev.sample, counts)
         return True
 
+    terminated = []
+
+    def on_sigterm(signum, frame):
+        if not terminated:  # once: a second SIGTERM does not break the clean-up (SIGKILL still does)
+            terminated.append(signum)
+            raise _Terminated()
+
+    prev_handler = None
+    if threading.current_thread() is threading.main_thread():
+        prev_handler = signal.signal(signal.SIGTERM, on_sigterm)
+    end_error = None
+    written, total = counts["written"], have + counts["written"]
     try:
+        if progress is not None:
+            progress(None, counts)
         if workers == 1:
             for ev in explore_worker(spec, quota[0], seeds[0], 0, config, gui=gui):
                 if not handle(ev):
                     break
         else:
             _run_processes(spec, quota, seeds, config, handle)
-    except KeyboardInterrupt:
-        status, message = "interrupted", "interrupted by the user"
+        if status == "complete" and counts["written"] != need:  # cannot happen; never say complete if it did
+            status, message = "error", f"the workers sent {counts['written']} samples, not {need}"
+    except KeyboardInterrupt as exc:
+        status = "interrupted"
+        if isinstance(exc, _Terminated):
+            message, interrupted_by = "terminated by SIGTERM", "SIGTERM"
+        else:
+            message, interrupted_by = "interrupted by the user", "SIGINT"
     except BaseException:
         status = "error"
         raise
     finally:
-        ds.end_run(run_id, status)
-        total = len(ds)
-        ds.close()
-    summary = ExploreSummary(str(out), spec.name, run_id, counts["written"], total, counts["homing"],
-                             counts["skipped"], time.perf_counter() - t0, status, message)
-    if status == "stopped":
-        err = ExplorationStopped(f"exploration stopped: {message}; {counts['written']} samples kept in {out}")
+        try:
+            ds.end_run(run_id, status)
+            written, total = ds.count_run(run_id), len(ds)
+        except DatasetError as exc:  # the disk failed under us; a later open marks the run "aborted"
+            end_error = exc
+        finally:
+            ds.close()
+            if prev_handler is not None:
+                signal.signal(signal.SIGTERM, prev_handler)
+    summary = ExploreSummary(str(out), spec.name, run_id, written, total, counts["homing"], counts["skipped"],
+                             time.perf_counter() - t0, status, message, requested=need, target=target,
+                             interrupted_by=interrupted_by)
+    if end_error is not None and status == "complete":
+        raise end_error
+    if status in ("stopped", "worker_lost", "error"):
+        again = ("run the same command again to finish" if not add else
+                 f"asking for {target} samples in all finishes the job")
+        text = (f"exploration {'failed' if status == 'error' else 'stopped'}: {message}; {written} of the {need} "
+                f"samples asked for were written, {total} in {out} (run {run_id} marked {status!r}); {again}")
+        err = ExplorationStopped(text) if status != "error" else PokeplanError(text)
         err.summary = summary
         raise err
-    if status == "error":
-        raise PokeplanError(f"exploration failed: {message}; {counts['written']} samples kept in {out}")
     return summary
 
 
+def _how_it_ended(pr) -> str:
+    code = pr.exitcode
+    if code is not None and code < 0:
+        try:
+            name = signal.Signals(-code).name
+        except ValueError:
+            name = f"signal {-code}"
+        return f"process {pr.pid} was killed by {name} before it finished"
+    return f"process {pr.pid} exited (code {code}) before it finished"
+
+
 def _run_processes(spec, quota, seeds, config, handle):
+    """Run one process per worker with a quota and feed their events to ``handle``.
+
+    A worker whose pipe ends before it reported "done" (killed, crashed)
+    is reported to ``handle`` as a "lost" event, after every event it sent;
+    then the other workers are stopped.
+    """
     ctx = mp.get_context("spawn")
-    out_q = ctx.Queue(maxsize=1000)
-    procs = [ctx.Process(target=_worker_main, args=(spec.to_dict(), n, s, i, config, out_q), daemon=True)
-             for i, (n, s) in enumerate(zip(quota, seeds))]
-    for pr in procs:
-        pr.start()
-    live = len(procs)
+    conns, procs = {}, {}
     try:
-        while live:
+        for i, (n, s) in enumerate(zip(quota, seeds)):
+            if n <= 0:
+                continue
+            r, w = ctx.Pipe(duplex=False)
+            conns[r] = i
+            pr = ctx.Process(target=_worker_main, args=(spec.to_dict(), n, s, i, config, w), daemon=True)
             try:
-                ev = out_q.get(timeout=1.0)
-            except queue_mod.Empty:
-                if not any(pr.is_alive() for pr in procs):
-                    break
-                continue
-            if ev.kind == "done":
-                live -= 1
-                continue
-            if not handle(ev):
-                break
+                pr.start()
+            finally:
+                w.close()  # the worker holds the only write end: its death closes the pipe
+            procs[i] = pr
+        while conns:
+            for r in mp_connection.wait(list(conns), timeout=1.0):
+                i = conns[r]
+                try:
+                    ev = r.recv()
+                except (EOFError, OSError, pickle.UnpicklingError):  # the pipe ended (or a message was cut)
+                    del conns[r]
+                    r.close()
+                    procs[i].join(timeout=5)
+                    handle(WorkerEvent("lost", i, message=_how_it_ended(procs[i])))
+                    return
+                if ev.kind == "done":
+                    del conns[r]
+                    r.close()
+                elif not handle(ev):
+                    return
     finally:
-        for pr in procs:
+        for pr in procs.values():
             if pr.is_alive():
                 pr.terminate()
-        for pr in procs:
+        for pr in procs.values():
             pr.join(timeout=5)
+        for r in conns:
+            r.close()

@@ -1,27 +1,81 @@
-"""Writing files so that a failure never leaves half a file behind."""
+"""Writing files so that a failure never leaves half a file behind, and never over an input.
+
+Every file pokeplan writes goes through :func:`atomic_write`: a temporary file
+beside the target, renamed over it only once complete. It refuses a target
+that is one of the call's inputs (the same resolved path or the same inode)
+and a target that is an existing SQLite file (a dataset is only ever written
+by :class:`pokeplan.dataset.Dataset`), so no command can replace its own data.
+"""
 
 from __future__ import annotations
 
 import os
-from collections.abc import Callable
+import re
+from collections.abc import Callable, Iterable
 from pathlib import Path
 
-from .errors import PokeplanError
+from .errors import OutputIsInput, PokeplanError
 
-__all__ = ["atomic_write"]
+__all__ = ["atomic_write", "same_file", "check_output", "safe_slug", "is_sqlite_file"]
+
+_SQLITE_MAGIC = b"SQLite format 3\x00"
+_SLUG_RE = re.compile(r"[^A-Za-z0-9_.+-]+")
+
+
+def same_file(a, b) -> bool:
+    """True when paths ``a`` and ``b`` name the same file (resolved path, or inode for links)."""
+    pa, pb = Path(a), Path(b)
+    try:
+        if pa.resolve() == pb.resolve():
+            return True
+        return pa.exists() and pb.exists() and os.path.samefile(pa, pb)
+    except OSError:
+        return False
+
+
+def is_sqlite_file(path) -> bool:
+    """True when ``path`` is an existing file that starts with SQLite's header."""
+    try:
+        with open(path, "rb") as fh:
+            return fh.read(16) == _SQLITE_MAGIC
+    except OSError:
+        return False
+
+
+def check_output(path, inputs: Iterable = (), name: str = "out", allow_sqlite: bool = False) -> Path:
+    """Raise :class:`OutputIsInput` if writing ``path`` would replace one of ``inputs`` or,
+    unless ``allow_sqlite``, an existing SQLite dataset. ``name`` is the argument's name."""
+    path = Path(path)
+    for src in inputs:
+        if src is not None and same_file(path, src):
+            raise OutputIsInput(f"{name} {path} is the same file as the input {src}; "
+                                "refusing to overwrite it")
+    if not allow_sqlite and is_sqlite_file(path):
+        raise OutputIsInput(f"{name} {path} is an existing SQLite file (a dataset?); refusing to overwrite it")
+    return path
+
+
+def safe_slug(name: str) -> str:
+    """``name`` as a safe file-name stem: letters, digits and ``_.+-`` only, no leading dot,
+    at most 64 characters (``"../../x"`` becomes ``"x"``)."""
+    slug = _SLUG_RE.sub("_", str(name)).strip("._-")[:64]
+    return slug or "object"
 
 
 def atomic_write(path, write: Callable, text: bool = False, error: type[PokeplanError] = PokeplanError,
-                 what: str = "") -> Path:
+                 what: str = "", inputs: Iterable = (), name: str = "out") -> Path:
     """Call ``write(fh)`` on a temporary file beside ``path``, then rename it over ``path``.
 
-    Raises ``error`` with a one-line message if ``path`` is a directory or cannot
-    be written; the temporary file is removed and an existing ``path`` is kept.
+    Raises :class:`OutputIsInput` if ``path`` is one of ``inputs`` or an existing
+    SQLite file, and ``error`` with a one-line message if ``path`` is a directory
+    or cannot be written; the temporary file is removed and an existing ``path``
+    is kept.
     """
     path = Path(path)
     label = f"{what} {path}".strip()
     if path.is_dir():
         raise error(f"{path} is a directory; give a file name")
+    check_output(path, inputs, name)
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
     try:
         if not path.parent.exists():
@@ -31,5 +85,8 @@ def atomic_write(path, write: Callable, text: bool = False, error: type[Pokeplan
         os.replace(tmp, path)
     except OSError as exc:
         tmp.unlink(missing_ok=True)
-        raise error(f"cannot write {label}: {exc.strerror}") from None
+        raise error(f"cannot write {label}: {exc.strerror or exc}") from None
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
     return path

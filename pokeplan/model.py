@@ -36,19 +36,24 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__, se2
-from .errors import PokeplanError
-from .files import atomic_write
+from .errors import InvalidArgument, InvalidArgumentType, PokeplanError
+from .files import atomic_write, check_output
+from .validate import integer, number
+from .validate import seed as validate_seed
 
 __all__ = [
     "FORMAT_VERSION", "ModelConfig", "Metrics", "ForwardModel", "FitResult", "ModelError",
     "encode_features", "se2_errors", "evaluate", "fit", "search", "load_model", "split_indices",
-    "check_training_data", "MIN_SAMPLES",
+    "check_training_data", "check_same_object", "check_model_output", "MIN_SAMPLES",
 ]
 
 FORMAT_VERSION = 1
 _META_KEY = "pokeplan_model"
 MIN_SAMPLES = 50
 ACTIVATIONS = ("relu", "tanh", "elu")
+MAX_WIDTH = 4096  # units per hidden layer
+MAX_DEPTH = 16  # hidden layers
+MAX_MODEL_BYTES = 256 << 20
 
 
 class ModelError(PokeplanError):
@@ -109,15 +114,23 @@ class ModelConfig:
     patience: int = 60  # epochs without validation improvement before stopping
 
     def __post_init__(self):
-        if not self.hidden or any(int(h) <= 0 for h in self.hidden):
-            raise ModelError(f"hidden layer widths must be positive, got {self.hidden}")
+        hidden = self.hidden
+        if isinstance(hidden, (str, bytes)) or not isinstance(hidden, (tuple, list)):
+            raise InvalidArgumentType(f"hidden must be a tuple of layer widths, got {type(hidden).__name__}")
+        if not 1 <= len(hidden) <= MAX_DEPTH:
+            raise InvalidArgument(f"hidden needs 1 to {MAX_DEPTH} layer widths, got {len(hidden)}")
+        hidden = tuple(integer(h, "hidden width", 1, MAX_WIDTH) for h in hidden)
         if self.activation not in ACTIVATIONS:
-            raise ModelError(f"activation must be one of {', '.join(ACTIVATIONS)}, got {self.activation!r}")
-        if self.eta < 0 or self.learning_rate <= 0 or self.weight_decay < 0:
-            raise ModelError("eta and weight_decay must be non-negative, learning_rate positive")
-        if self.batch_size <= 0 or self.max_epochs <= 0 or self.patience <= 0:
-            raise ModelError("batch_size, max_epochs and patience must be positive")
-        object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
+            raise InvalidArgument(f"activation must be one of {', '.join(ACTIVATIONS)}, got {self.activation!r:.30}")
+        number(self.eta, "eta", 0.0, 100.0)
+        number(self.learning_rate, "learning_rate", 0.0, 1.0, low_open=True)
+        number(self.weight_decay, "weight_decay", 0.0, 1.0)
+        integer(self.batch_size, "batch_size", 1, 1 << 16)
+        integer(self.max_epochs, "max_epochs", 1, 100_000)
+        integer(self.patience, "patience", 1, 100_000)
+        for key in ("eta", "learning_rate", "weight_decay"):
+            object.__setattr__(self, key, float(getattr(self, key)))
+        object.__setattr__(self, "hidden", hidden)
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -145,10 +158,27 @@ class ForwardModel:
         self.out_scale = np.asarray(out_scale, float)
         self.config = config
         self.meta = dict(meta)
+        self._check_shapes()
         self._act = {"relu": _relu, "tanh": np.tanh, "elu": _elu}[config.activation]
         self._folded = self._fold()
         self._hidden, self._last = self._folded[:-1], self._folded[-1]
         self._torch = None
+
+    def _check_shapes(self):
+        """Raise ModelError unless the layers chain 6 -> hidden... -> 3 and every number is finite."""
+        widths = [6, *self.config.hidden, 3]
+        if len(self.weights) != len(widths) - 1:
+            raise ModelError(f"the model has {len(self.weights)} layers, its config says {len(widths) - 1}")
+        for i, (w, b) in enumerate(self.weights):
+            if w.shape != (widths[i + 1], widths[i]) or b.shape != (widths[i + 1],):
+                raise ModelError(f"layer {i} has weights {w.shape} and bias {b.shape}, expected "
+                                 f"{(widths[i + 1], widths[i])} and {(widths[i + 1],)}")
+        for key, n in (("in_low", 6), ("in_high", 6), ("out_mean", 3), ("out_scale", 3)):
+            if getattr(self, key).shape != (n,):
+                raise ModelError(f"{key} has shape {getattr(self, key).shape}, expected ({n},)")
+        arrays = [a for wb in self.weights for a in wb] + [self.in_low, self.in_high, self.out_mean, self.out_scale]
+        if not all(np.all(np.isfinite(a)) for a in arrays):
+            raise ModelError("the model holds NaN or infinite weights")
 
     # normalisation folded into the first and last layers: x -> W'x + b' on raw encodings
     def _fold(self):
@@ -178,12 +208,12 @@ class ForwardModel:
     def predict(self, features) -> np.ndarray:
         """Features (N, 5) -> displacements (N, 3) in the object frame (NumPy path).
 
-        Written for small batches: in-place float32 operations, no temporaries
-        beyond one array per layer.
+        Features with NaN or infinite values raise :class:`InvalidArgument`
+        (a ``ValueError``) naming the first bad row: a silent NaN displacement
+        would turn into a NaN pose downstream. Written for small batches:
+        in-place float32 operations, no temporaries beyond one array per layer.
         """
-        f = np.asarray(features, dtype=float)
-        if f.ndim != 2 or f.shape[1] != 5:
-            raise ModelError(f"push features must have shape (N, 5), got {f.shape}")
+        f = _checked_features(features)
         h = np.empty((len(f), 6), dtype=np.float32)
         h[:, :2] = f[:, :2]
         np.cos(f[:, 2], out=h[:, 2], casting="same_kind")
@@ -203,7 +233,7 @@ class ForwardModel:
         import torch
 
         net = self.torch_module(device)
-        x = torch.as_tensor(encode_features(features), dtype=torch.float32, device=device)
+        x = torch.as_tensor(encode_features(_checked_features(features)), dtype=torch.float32, device=device)
         with torch.inference_mode():
             return net(x).double().cpu().numpy()
 
@@ -225,13 +255,13 @@ class ForwardModel:
         return self._torch[1]
 
     # --- files -----------------------------------------------------------------------------------
-    def save(self, path) -> Path:
-        """Write the model atomically (temporary file, then rename)."""
+    def save(self, path, inputs=()) -> Path:
+        """Write the model atomically (temporary file, then rename). Refuses a path that is
+        one of ``inputs``, the dataset the model was trained on (``meta["dataset"]``), or any
+        existing SQLite dataset."""
         from safetensors.numpy import save as st_save
 
-        path = Path(path)
-        if path.is_dir():
-            raise ModelError(f"{path} is a directory; give a file name such as model.safetensors")
+        path = check_model_output(path, inputs=(*inputs, self.meta.get("dataset")))
         tensors = {}
         for i, (w, b) in enumerate(self.weights):
             tensors[f"layer{i}.weight"] = np.ascontiguousarray(w)
@@ -243,7 +273,8 @@ class ForwardModel:
         meta = dict(self.meta, format_version=FORMAT_VERSION, config=self.config.to_dict(),
                     layers=len(self.weights))
         blob = st_save(tensors, metadata={_META_KEY: json.dumps(meta, sort_keys=True)})
-        return atomic_write(path, lambda fh: fh.write(blob), error=ModelError, what="model")
+        return atomic_write(path, lambda fh: fh.write(blob), error=ModelError, what="model",
+                            inputs=(*inputs, self.meta.get("dataset")))
 
     @classmethod
     def load(cls, path) -> "ForwardModel":
@@ -256,29 +287,90 @@ class ForwardModel:
             raise ModelError(f"{path} is a directory, not a model file")
         if not path.is_file():
             raise ModelError(f"model file {path} does not exist")
-        data = path.read_bytes()
+        try:
+            if path.stat().st_size > MAX_MODEL_BYTES:
+                raise ModelError(f"{path} is larger than {MAX_MODEL_BYTES >> 20} MB; not a pokeplan model")
+            data = path.read_bytes()
+        except OSError as exc:
+            raise ModelError(f"cannot read model file {path}: {exc.strerror}") from None
         try:
             tensors = st_load(data)
             header_len = int.from_bytes(data[:8], "little")
             header = json.loads(data[8:8 + header_len])
-        except (SafetensorError, ValueError, UnicodeDecodeError, OSError) as exc:
-            raise ModelError(f"{path} is not a readable model file (truncated or not safetensors: {exc})") from None
-        raw = (header.get("__metadata__") or {}).get(_META_KEY)
+        except (SafetensorError, ValueError, UnicodeDecodeError, OSError, RecursionError) as exc:
+            raise ModelError(f"{path} is not a readable model file (truncated or not safetensors: "
+                             f"{str(exc)[:80]})") from None
+        try:
+            raw = (header.get("__metadata__") or {}).get(_META_KEY)
+        except AttributeError:
+            raw = None
         if raw is None:
             raise ModelError(f"{path} is a safetensors file but not a pokeplan model")
-        meta = json.loads(raw)
+        try:
+            meta = json.loads(raw)
+        except (ValueError, RecursionError):
+            raise ModelError(f"{path}: the model metadata is not JSON") from None
+        if not isinstance(meta, dict):
+            raise ModelError(f"{path}: the model metadata is a JSON {type(meta).__name__}, not an object")
         version = meta.get("format_version")
-        if not isinstance(version, int) or version > FORMAT_VERSION:
-            raise ModelError(f"{path} has model format {version}; this pokeplan reads up to {FORMAT_VERSION} "
+        if isinstance(version, bool) or not isinstance(version, int) or version > FORMAT_VERSION:
+            raise ModelError(f"{path} has model format {version!r:.20}; this pokeplan reads up to {FORMAT_VERSION} "
                              "(upgrade pokeplan)")
         try:
-            config = ModelConfig(**{**meta["config"], "hidden": tuple(meta["config"]["hidden"])})
-            weights = [(tensors[f"layer{i}.weight"], tensors[f"layer{i}.bias"]) for i in range(meta["layers"])]
+            cfg = meta["config"]
+            if not isinstance(cfg, dict) or not isinstance(cfg.get("hidden"), list):
+                raise TypeError("config must be an object with a list 'hidden'")
+            config = ModelConfig(**{**cfg, "hidden": tuple(cfg["hidden"])})
+            layers = meta["layers"]
+            if isinstance(layers, bool) or not isinstance(layers, int) or not 1 <= layers <= MAX_DEPTH + 1:
+                raise ValueError(f"'layers' is {layers!r:.20}")
+            if not isinstance(meta.get("object", {}), dict):
+                raise TypeError("'object' must be an object description")
+            weights = [(tensors[f"layer{i}.weight"], tensors[f"layer{i}.bias"]) for i in range(layers)]
             model = cls(weights, tensors["in_low"], tensors["in_high"], tensors["out_mean"], tensors["out_scale"],
                         config, {k: v for k, v in meta.items() if k not in ("config", "layers", "format_version")})
-        except (KeyError, TypeError, ValueError) as exc:
-            raise ModelError(f"{path}: model file is incomplete ({exc})") from None
+        except ModelError as exc:
+            raise ModelError(f"{path}: {exc}") from None
+        except (KeyError, TypeError, ValueError) as exc:  # InvalidArgument(Type) included
+            raise ModelError(f"{path}: model file is incomplete or malformed ({str(exc)[:100]})") from None
         return model
+
+
+def check_model_output(path, inputs=()) -> Path:
+    """``path`` as a Path if a model may be written there: not a directory, its folder
+    exists, not one of ``inputs`` and not an existing dataset; else a one-line error."""
+    if not isinstance(path, (str, Path)) or not str(path):
+        raise InvalidArgumentType(f"path must be a file path, got {type(path).__name__}")
+    path = Path(path)
+    if path.is_dir():
+        raise ModelError(f"{path} is a directory; give a file name such as model.safetensors")
+    if not path.parent.is_dir():
+        raise ModelError(f"cannot write model {path}: directory {path.parent} does not exist")
+    check_output(path, [p for p in inputs if isinstance(p, (str, Path))], "out")
+    return path
+
+
+def check_same_object(model: "ForwardModel", spec, force: bool = False, what: str = "the model") -> None:
+    """Raise ModelError unless ``model`` was trained for object ``spec`` (or ``force``)."""
+    if force or json.dumps(model.object_spec, sort_keys=True) == spec.fingerprint():
+        return
+    other = f"object {spec.name!r}" if spec.name != model.object_name else f"a different spec of {spec.name!r}"
+    raise ModelError(f"{what} was trained for {model.object_name!r}, the dataset holds {other} "
+                     "(--force evaluates anyway)")
+
+
+def _checked_features(features) -> np.ndarray:
+    """Features as a float (N, 5) array; InvalidArgument(Type) for another shape or a NaN / inf."""
+    try:
+        f = np.asarray(features, dtype=float)
+    except (TypeError, ValueError):
+        raise InvalidArgumentType("features must be an (N, 5) array of numbers") from None
+    if f.ndim != 2 or f.shape[1] != 5:
+        raise InvalidArgument(f"push features must have shape (N, 5), got {f.shape}")
+    if not np.isfinite(f).all():
+        row = int(np.flatnonzero(~np.isfinite(f).all(axis=1))[0])
+        raise InvalidArgument(f"features hold NaN or infinite values (row {row}: {f[row].tolist()})")
+    return f
 
 
 def _flush_subnormals(a: np.ndarray) -> np.ndarray:
@@ -325,6 +417,9 @@ def load_model(name_or_path) -> ForwardModel:
     """A model by shipped name (``"box_uniform"``) or by file path."""
     if isinstance(name_or_path, ForwardModel):
         return name_or_path
+    if not isinstance(name_or_path, (str, Path)) or not str(name_or_path):
+        raise InvalidArgumentType(f"a model must be a ForwardModel, a shipped name or a .safetensors path, got "
+                                  f"{type(name_or_path).__name__} {name_or_path!r:.40}")
     p = Path(str(name_or_path))
     if p.suffix == ".safetensors" or p.exists() or os.sep in str(name_or_path):
         return ForwardModel.load(p)
@@ -337,9 +432,16 @@ def load_model(name_or_path) -> ForwardModel:
 
 
 # --- training --------------------------------------------------------------------------------------
+def _as_float_arrays(*arrays):
+    try:
+        return tuple(np.asarray(a, dtype=float) for a in arrays)
+    except (TypeError, ValueError):
+        raise InvalidArgumentType("features and targets must be arrays of numbers") from None
+
+
 def check_training_data(features, targets, object_ids=None, min_samples: int = MIN_SAMPLES) -> None:
     """Raise ModelError for data a model cannot be trained (or scored) on."""
-    f, t = np.asarray(features, float), np.asarray(targets, float)
+    f, t = _as_float_arrays(features, targets)
     if f.ndim != 2 or f.shape[1] != 5 or t.shape != (len(f), 3):
         raise ModelError(f"need features (N, 5) and targets (N, 3), got {f.shape} and {t.shape}")
     if len(f) < min_samples:
@@ -431,6 +533,9 @@ def _train_network(x_tr, y_tr, x_va, y_va, out_mean, out_scale, config: ModelCon
         net.eval()
         with torch.no_grad():
             val = float(se2_loss_torch(net(xv) * scale + mean, yv, config.eta))
+        if not (math.isfinite(total) and math.isfinite(val)):
+            raise ModelError(f"training diverged at epoch {epoch + 1} (loss {total / n:g}, validation {val:g}); "
+                             f"lower learning_rate (now {config.learning_rate:g})")
         train_curve.append(total / n)
         val_curve.append(val)
         if val < best - 1e-9:
@@ -464,7 +569,10 @@ def fit(features, targets, config: ModelConfig | None = None, seed: int = 0, obj
     import torch
 
     config = config or ModelConfig()
-    features, targets = np.asarray(features, float), np.asarray(targets, float)
+    if not isinstance(config, ModelConfig):
+        raise InvalidArgumentType(f"config must be a ModelConfig, got {type(config).__name__}")
+    seed = validate_seed(seed)
+    features, targets = _as_float_arrays(features, targets)
     check_training_data(features, targets, object_ids)
     t0 = time.perf_counter()
     tr, va, te = split_indices(len(features), seed)
@@ -561,8 +669,8 @@ def search(features, targets, n_trials: int, seed: int = 0, base: ModelConfig | 
     """
     from hyperopt import STATUS_OK, Trials, fmin, hp, tpe  # the objective receives values, not indices
 
-    if n_trials <= 0:
-        raise ModelError(f"--search needs a positive number of trials, got {n_trials}")
+    n_trials = integer(n_trials, "n_trials", 1, 10_000)
+    seed = validate_seed(seed)
     base = base or ModelConfig()
     check_training_data(features, targets, object_ids)
     space = {

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import json
 import math
-import tomllib
+import re
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -37,7 +37,8 @@ from pathlib import Path
 import numpy as np
 
 from . import se2
-from .errors import ObjectSpecError
+from .errors import InvalidArgumentType, ObjectSpecError
+from .validate import number, parse_toml, read_text
 
 __all__ = [
     "Contour",
@@ -50,6 +51,18 @@ __all__ = [
 ]
 
 _VERTEX_TOL = 1e-9  # m of arc length within which a contact counts as a vertex
+
+# plausible ranges for a pushable object on a table: a spec outside them is a unit mistake
+MAX_OBJECT_RADIUS = 1.0  # m, centre to the farthest contour point
+MIN_OBJECT_RADIUS = 0.003  # m
+MAX_OBJECT_HEIGHT = 1.0  # m
+MAX_OBJECT_MASS = 100.0  # kg
+MAX_FRICTION = 5.0
+NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+-]{0,63}")
+
+
+def _is_finite_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
 class Contour:
@@ -176,8 +189,9 @@ class PushBounds:
     d_max: float = 0.08
 
     def __post_init__(self):
-        if not (0.0 < self.beta_max < math.pi / 2):
-            raise ObjectSpecError(f"beta_max must be in (0, pi/2) rad, got {self.beta_max}")
+        number(self.beta_max, "beta_max", 0.0, math.pi / 2, low_open=True, high_open=True, unit="rad")
+        number(self.d_min, "d_min", 0.0, 1.0, low_open=True, unit="m")
+        number(self.d_max, "d_max", 0.0, 1.0, low_open=True, unit="m")
         if not (0.0 < self.d_min <= self.d_max):
             raise ObjectSpecError(
                 f"push distances need 0 < d_min <= d_max, got d_min={self.d_min}, d_max={self.d_max}"
@@ -276,10 +290,28 @@ class ObjectSpec:
     source: str = ""
 
     def __post_init__(self):
-        if not (self.height > 0 and self.mass > 0 and self.friction >= 0):
+        if not isinstance(self.name, str) or not NAME_RE.fullmatch(self.name):
+            raise ObjectSpecError(f"object name {self.name!r:.70} is not a safe name: use 1-64 letters, digits "
+                                  "and _ . + - (starting with a letter or digit)")
+        if not isinstance(self.contour, Contour):
+            raise InvalidArgumentType(f"contour must be a Contour, got {type(self.contour).__name__}")
+        for key, value in (("height", self.height), ("mass", self.mass), ("friction", self.friction)):
+            if not _is_finite_number(value):
+                raise ObjectSpecError(f"object {self.name!r}: {key} must be a finite number, got {value!r:.40}")
+        if not (0 < self.height <= MAX_OBJECT_HEIGHT and 0 < self.mass <= MAX_OBJECT_MASS
+                and 0 <= self.friction <= MAX_FRICTION):
             raise ObjectSpecError(
-                f"object {self.name!r}: height and mass must be positive and friction non-negative"
+                f"object {self.name!r}: needs 0 < height <= {MAX_OBJECT_HEIGHT:g} m, 0 < mass <= "
+                f"{MAX_OBJECT_MASS:g} kg and 0 <= friction <= {MAX_FRICTION:g} (got {self.height:g} m, "
+                f"{self.mass:g} kg, {self.friction:g})"
             )
+        if not MIN_OBJECT_RADIUS <= self.contour.radius <= MAX_OBJECT_RADIUS:
+            raise ObjectSpecError(
+                f"object {self.name!r}: its footprint reaches {self.contour.radius:g} m from its centre; a "
+                f"pushable object is {MIN_OBJECT_RADIUS * 1000:g} mm to {MAX_OBJECT_RADIUS:g} m (sizes are in meters)"
+            )
+        if (len(self.com_offset) != 2 or not all(_is_finite_number(float(c)) for c in self.com_offset)):
+            raise ObjectSpecError(f"object {self.name!r}: com_offset must be two finite numbers (m)")
         if not self.contour.contains(np.array([self.com_offset]))[0]:
             raise ObjectSpecError(
                 f"object {self.name!r}: com_offset {list(self.com_offset)} lies outside the contour"
@@ -340,6 +372,11 @@ class ObjectSpec:
         beta = se2.wrap_angle(np.arctan2(v[:, 1], v[:, 0]) - alpha)
         return np.column_stack([s, beta, d])
 
+    def same_footprint(self, other: "ObjectSpec", atol: float = 1e-6) -> bool:
+        """True when ``other`` has this contour (the same vertices within ``atol`` m)."""
+        a, b = self.contour.vertices, other.contour.vertices
+        return a.shape == b.shape and bool(np.allclose(a, b, atol=atol))
+
     def footprint_world(self, pose):
         """Contour vertices (M, 2) at ``pose`` (3,), or (N, M, 2) for poses (N, 3)."""
         return se2.transform_points(pose, self.contour.vertices)
@@ -365,17 +402,28 @@ class ObjectSpec:
 
     @classmethod
     def from_dict(cls, d: dict) -> "ObjectSpec":
-        mv = d.get("mesh_vertices")
-        return cls(
-            name=d["name"],
-            shape=d["shape"],
-            contour=Contour(d["contour"]),
-            height=float(d["height"]),
-            mass=float(d["mass"]),
-            friction=float(d["friction"]),
-            com_offset=tuple(d.get("com_offset", (0.0, 0.0))),
-            mesh_vertices=None if mv is None else np.asarray(mv, dtype=float),
-        )
+        """The inverse of :meth:`to_dict`; a malformed description is an ObjectSpecError."""
+        if not isinstance(d, dict):
+            raise ObjectSpecError(f"an object description must be a mapping, got {type(d).__name__}")
+        try:
+            mv = d.get("mesh_vertices")
+            com = d.get("com_offset", (0.0, 0.0))
+            if not isinstance(d["shape"], str) or d["shape"] not in _SHAPE_KEYS:
+                raise ValueError(f"shape {d['shape']!r:.30}")
+            if not (isinstance(com, (list, tuple)) and len(com) == 2):
+                raise ValueError("com_offset")
+            return cls(
+                name=d["name"],
+                shape=d["shape"],
+                contour=Contour(d["contour"]),
+                height=float(d["height"]),
+                mass=float(d["mass"]),
+                friction=float(d["friction"]),
+                com_offset=(float(com[0]), float(com[1])),
+                mesh_vertices=None if mv is None else np.asarray(mv, dtype=float).reshape(-1, 3),
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ObjectSpecError(f"a malformed object description ({type(exc).__name__}: {str(exc)[:60]})") from None
 
 
 # --- loading specs ---------------------------------------------------------------
@@ -391,15 +439,19 @@ def builtin_object_names() -> list[str]:
 
 
 def load_object(name_or_path) -> ObjectSpec:
-    """An object spec by built-in name (``"box_uniform"``) or TOML file path."""
+    """An object spec by built-in name (``"box_uniform"``) or TOML file path; an
+    :class:`ObjectSpec` is returned as it is."""
     if isinstance(name_or_path, ObjectSpec):
         return name_or_path
+    if not isinstance(name_or_path, (str, Path)):
+        raise InvalidArgumentType(f"an object must be an ObjectSpec, a built-in name or a .toml path, got "
+                                  f"{type(name_or_path).__name__}")
     text_name = str(name_or_path)
     path = Path(text_name)
     if path.suffix == ".toml" or path.exists():
         if not path.is_file():
             raise ObjectSpecError(f"object file {text_name} does not exist")
-        return _spec_from_toml(path.read_text(), str(path), base=path.parent)
+        return _spec_from_toml(read_text(path, "object file", ObjectSpecError), str(path), base=path.parent)
     if text_name not in builtin_object_names():
         raise ObjectSpecError(
             f"unknown object {text_name!r}; built-ins: {', '.join(builtin_object_names())}"
@@ -410,23 +462,32 @@ def load_object(name_or_path) -> ObjectSpec:
 
 
 def _spec_from_toml(text: str, where: str, base: Path | None) -> ObjectSpec:
+    data = parse_toml(text, where, ObjectSpecError)
     try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ObjectSpecError(f"{where}: malformed TOML: {exc}") from None
+        return _spec_from_data(data, where, base)
+    except ObjectSpecError as exc:
+        if str(exc).startswith(where):
+            raise
+        raise ObjectSpecError(f"{where}: {exc}") from None
+
+
+def _spec_from_data(data: dict, where: str, base: Path | None) -> ObjectSpec:
     shape = data.get("shape")
-    if shape not in _SHAPE_KEYS:
+    if not isinstance(shape, str) or shape not in _SHAPE_KEYS:
         raise ObjectSpecError(f"{where}: 'shape' must be one of box, polygon, mesh (got {shape!r})")
     unknown = set(data) - _COMMON_KEYS - _SHAPE_KEYS[shape]
     if unknown:
         raise ObjectSpecError(f"{where}: unknown field(s) {', '.join(sorted(unknown))} for a {shape}")
     name = data.get("name") or (Path(where).stem if base is not None else where.split(":")[-1])
+    if not isinstance(name, str) or not NAME_RE.fullmatch(name):
+        raise ObjectSpecError(f"{where}: 'name' must be 1-64 letters, digits and _ . + - starting with a letter or "
+                              f"digit (it names files), got {name!r:.60}")
 
     def number(key, default=None):
         val = data.get(key, default)
         if val is None:
             raise ObjectSpecError(f"{where}: missing field '{key}'")
-        if not isinstance(val, (int, float)) or isinstance(val, bool) or not math.isfinite(val):
+        if not _is_finite_number(val):
             raise ObjectSpecError(f"{where}: field '{key}' must be a number, got {val!r}")
         return float(val)
 
@@ -437,7 +498,7 @@ def _spec_from_toml(text: str, where: str, base: Path | None) -> ObjectSpec:
         if (
             not isinstance(val, list)
             or len(val) != n
-            or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in val)
+            or not all(_is_finite_number(x) for x in val)
         ):
             raise ObjectSpecError(f"{where}: field '{key}' must be a list of {n} numbers")
         return [float(x) for x in val]
@@ -458,12 +519,10 @@ def _spec_from_toml(text: str, where: str, base: Path | None) -> ObjectSpec:
         height = sz
     elif shape == "polygon":
         pts = data.get("points")
-        try:
-            arr = np.asarray(pts, dtype=float)
-        except (TypeError, ValueError):
-            raise ObjectSpecError(f"{where}: 'points' must be a list of [x, y] pairs") from None
-        if arr.ndim != 2 or arr.shape[1] != 2:
-            raise ObjectSpecError(f"{where}: 'points' must be a list of [x, y] pairs")
+        if not (isinstance(pts, list) and 3 <= len(pts) <= 1000
+                and all(isinstance(p, list) and len(p) == 2 and all(_is_finite_number(x) for x in p) for p in pts)):
+            raise ObjectSpecError(f"{where}: 'points' must be a list of 3 to 1000 [x, y] pairs of finite numbers")
+        arr = np.asarray(pts, dtype=float)
         height = number("height")
         if height <= 0:
             raise ObjectSpecError(f"{where}: 'height' must be positive, got {height}")
@@ -498,22 +557,18 @@ def _centred(contour: Contour, where: str) -> Contour:
 
 
 def _mesh_footprint(data: dict, where: str, base: Path | None):
-    import trimesh  # heavy: imported only for mesh objects
+    from .meshes import read_mesh_vertices
 
     file = data.get("file")
-    if not isinstance(file, str):
+    if not isinstance(file, str) or not file:
         raise ObjectSpecError(f"{where}: a mesh needs 'file' (an OBJ or STL path)")
     path = Path(file) if base is None or Path(file).is_absolute() else base / file
-    scale = float(data.get("scale", 1.0))
+    scale = data.get("scale", 1.0)
+    if not _is_finite_number(scale) or scale <= 0:
+        raise ObjectSpecError(f"{where}: field 'scale' must be a positive number, got {scale!r:.40}")
     if not path.is_file():
         raise ObjectSpecError(f"{where}: mesh file {path} does not exist")
-    try:
-        mesh = trimesh.load(str(path), force="mesh")
-        verts = np.asarray(mesh.vertices, dtype=float) * scale
-    except Exception as exc:  # trimesh raises many kinds on bad files
-        raise ObjectSpecError(f"{where}: mesh {path} does not load: {exc}") from None
-    if verts.ndim != 2 or len(verts) < 4 or not np.all(np.isfinite(verts)):
-        raise ObjectSpecError(f"{where}: mesh {path} has no usable vertices")
+    verts = read_mesh_vertices(path, scale, where, ObjectSpecError)
     from scipy.spatial import ConvexHull, QhullError
 
     try:

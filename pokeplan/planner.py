@@ -31,10 +31,12 @@ import numpy as np
 
 from . import se2
 from .collision import CollisionChecker
-from .errors import MissingDependency, PokeplanError
+from . import validate
+from .errors import InvalidArgumentType, MissingDependency, PokeplanError
 from .model import ForwardModel, load_model
 from .objects import ObjectSpec, PushBounds
-from .scene import Scene
+from .scene import Scene, load_scene
+from .validate import integer, number
 
 __all__ = ["GoalRegion", "PlannerOptions", "Plan", "Planner", "PlanningError", "STOCK_PLANNERS", "PLANNERS"]
 
@@ -42,6 +44,9 @@ STOCK_PLANNERS = ("rrt", "kpiece", "est")
 # OMPL 2.0.1's Python bindings declare these classes without a constructor
 UNAVAILABLE_PLANNERS = ("sst", "pdst")
 PLANNERS = ("kayser", *STOCK_PLANNERS)
+MAX_K = 4096  # candidate pushes per extension
+MAX_ITERATIONS = 100_000_000
+MAX_NODES = 10_000_000
 
 
 class PlanningError(PokeplanError):
@@ -83,8 +88,9 @@ class GoalRegion:
     orientation_tolerance: float = 0.1
 
     def __post_init__(self):
-        if self.position_tolerance <= 0 or self.orientation_tolerance <= 0:
-            raise PlanningError("goal tolerances must be positive")
+        object.__setattr__(self, "pose", tuple(validate.pose(self.pose, "goal")))
+        number(self.position_tolerance, "position_tolerance", 0.0, 1.0, low_open=True, unit="m")
+        number(self.orientation_tolerance, "orientation_tolerance", 0.0, math.pi, low_open=True, unit="rad")
 
     def errors(self, poses):
         """Position (m) and orientation (rad) errors of poses (N, 3)."""
@@ -144,14 +150,26 @@ class PlannerOptions:
     scorer: object = field(default=None, compare=False, repr=False)
 
     def __post_init__(self):
-        if self.k <= 0:
-            raise PlanningError(f"k must be positive, got {self.k}")
-        if not 0 <= self.goal_bias <= 1:
-            raise PlanningError(f"goal_bias must be in [0, 1], got {self.goal_bias}")
-        for name in ("max_iterations", "max_nodes"):
-            v = getattr(self, name)
-            if v is not None and v <= 0:
-                raise PlanningError(f"{name} must be positive, got {v}")
+        integer(self.k, "k", 1, MAX_K)
+        integer(self.max_push_checks, "max_push_checks", 1, 256)
+        number(self.goal_bias, "goal_bias", 0.0, 1.0)
+        number(self.orientation_weight, "orientation_weight", 0.0, 10.0, unit="m/rad")
+        number(self.contact_weight, "contact_weight", 0.0, 10.0)
+        number(self.position_tolerance, "position_tolerance", 0.0, 1.0, low_open=True, unit="m")
+        number(self.orientation_tolerance, "orientation_tolerance", 0.0, math.pi, low_open=True, unit="rad")
+        if self.max_iterations is not None:
+            integer(self.max_iterations, "max_iterations", 1, MAX_ITERATIONS)
+        if self.max_nodes is not None:
+            integer(self.max_nodes, "max_nodes", 1, MAX_NODES)
+        if not isinstance(self.bounds, PushBounds):
+            raise InvalidArgumentType(f"bounds must be a PushBounds, got {type(self.bounds).__name__}")
+        number(self.pusher_radius, "pusher_radius", 0.0, 0.1, low_open=True, unit="m")
+        number(self.clearance, "clearance", 0.0, 0.1, unit="m")
+        number(self.obstacle_margin, "obstacle_margin", 0.0, 0.1, unit="m")
+        if not isinstance(self.shortcut, bool):
+            raise InvalidArgumentType(f"shortcut must be True or False, got {self.shortcut!r:.20}")
+        if self.scorer is not None and not callable(getattr(self.scorer, "rank", None)):
+            raise InvalidArgumentType("scorer must have a method rank(pose, target, controls) -> scores")
 
 
 @dataclass(frozen=True)
@@ -266,6 +284,7 @@ def _make_kayser_class(ob, oc):
             self.controls = np.zeros((0, 3))
             self.n = 0
             self.iterations = 0
+            self.ptc = None  # the running solve's termination condition
 
         def clear(self):
             super().clear()
@@ -312,6 +331,8 @@ def _make_kayser_class(ob, oc):
             st = pr.spec.stroke(pose, cand[order], o.pusher_radius, o.clearance)
             root_touching = node == 0 and self.start_touching
             for j, i in enumerate(order):
+                if j % 8 == 7 and self.ptc is not None and self.ptc():
+                    return -1
                 if root_touching:  # leave the contact: the end pose and the pusher's path must be free
                     valid = pr.checker.sweep_valid(st.prepush[j], st.end[j])
                 else:
@@ -352,6 +373,7 @@ def _make_kayser_class(ob, oc):
             pr = self.problem
             o = pr.options
             pdef = self.getProblemDefinition()
+            self.ptc = ptc
             # the start comes from the problem, not pdef.getStartState(): the bindings hand
             # that pointer to Python as owned, and freeing it twice crashes
             self._add(pr.start, -1, [np.nan, 0.0, 0.0])
@@ -435,11 +457,15 @@ class Planner:
 
     Args:
         model: a ForwardModel, or a shipped name / file path.
-        scene: the workspace and obstacles (default: the empty default table).
+        scene: a Scene, a built-in scene name or a TOML path (default: the empty table).
         planner: "kayser" (default) or one of OMPL's "rrt", "kpiece", "est".
         **options: fields of :class:`PlannerOptions`.
 
-    The instance holds no OMPL state between calls, so use one instance per thread.
+    The instance holds no OMPL objects between calls; use one instance per thread.
+    Two things are process-wide in OMPL itself: its random seed (set once, by
+    the first plan of a process, which makes only that plan of the stock
+    planners reproducible) and its log level (raised to warnings while a plan
+    runs, then restored).
     """
 
     def __init__(self, model, scene: Scene | None = None, planner: str = "kayser", **options):
@@ -452,14 +478,14 @@ class Planner:
         if not self.model.object_spec:
             raise PlanningError("the model does not say which object it was trained for")
         self.spec = ObjectSpec.from_dict(self.model.object_spec)
-        self.scene = scene or Scene()
+        self.scene = load_scene(scene)
         self.planner_name = planner
         try:
             self.options = PlannerOptions(**options)
+        except InvalidArgumentType:
+            raise
         except TypeError as exc:
-            raise PlanningError(f"bad planner option: {exc}") from None
-        if self.options.obstacle_margin < 0:
-            raise PlanningError(f"obstacle_margin must be non-negative, got {self.options.obstacle_margin}")
+            raise InvalidArgumentType(f"bad planner option: {exc}") from None
         # the query's poses are judged against the real obstacles, the plan against the grown ones
         self.exact_checker = CollisionChecker(self.scene, self.spec, self.options.pusher_radius,
                                               self.options.clearance)
@@ -469,9 +495,7 @@ class Planner:
 
     def check_pose(self, pose, what: str):
         """Raise PlanningError if the object cannot be at ``pose``; ``what`` names it (start, goal)."""
-        pose = np.asarray(pose, dtype=float)
-        if pose.shape != (3,) or not np.all(np.isfinite(pose)):
-            raise PlanningError(f"{what} must be a finite pose (x, y, theta)")
+        pose = validate.pose(pose, what)
         why = self.exact_checker.why_invalid(pose)
         if why:
             raise PlanningError(f"the {what} pose ({pose[0]:+.3f}, {pose[1]:+.3f}, {pose[2]:+.3f}) is invalid: {why}")
@@ -479,20 +503,24 @@ class Planner:
     def plan(self, start, goal, time_limit: float = 5.0, seed: int = 0, start_may_touch: bool = False) -> Plan:
         """Plan from ``start`` to ``goal`` (poses (3,), world frame).
 
-        Stops at the first exact solution, at ``time_limit`` seconds, or at the
-        options' iteration or node budget. Never raises for an unreachable
-        goal: the result's status says "approximate" or "failed".
+        The Kayser planner searches until its first exact solution, then (with
+        ``shortcut``) shortens it with greedy goal-directed branches, within
+        half the search's extension attempts; everything stops at
+        ``time_limit`` seconds (``inf`` is allowed with an iteration or node
+        budget) or at the options' iteration or node budget. Never raises for
+        an unreachable goal: the result's status says "approximate" or "failed".
+        ``start`` and ``goal`` are poses (x, y, theta); theta is wrapped to
+        [-pi, pi]. ``seed`` is a non-negative integer.
 
         ``start_may_touch``: the start may overlap an obstacle (an executed push
         left the object against a wall); the Kayser planner then accepts first
         pushes that end in a valid pose with a free pusher path.
         """
-        if not (time_limit > 0 and math.isfinite(time_limit)):
-            raise PlanningError(f"the time limit must be positive, got {time_limit}")
-        start = np.asarray(start, float)
-        goal = np.asarray(goal, float)
-        if not (start.shape == (3,) and np.all(np.isfinite(start))):
-            raise PlanningError("start must be a finite pose (x, y, theta)")
+        budget = self.options.max_iterations is not None or self.options.max_nodes is not None
+        time_limit = number(time_limit, "time_limit", 0.0, low_open=True, allow_inf=budget, unit="s")
+        seed = validate.seed(seed)
+        start = validate.pose(start, "start")
+        goal = validate.pose(goal, "goal")
         touching_allowed = start_may_touch and self.planner_name == "kayser"
         if not (touching_allowed and bool(self.exact_checker.in_workspace(start)[0])):
             self.check_pose(start, "start")

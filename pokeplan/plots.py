@@ -8,6 +8,8 @@ import numpy as np
 
 from . import se2
 from .errors import PokeplanError
+from .files import atomic_write
+from .validate import number
 from .objects import ObjectSpec
 
 
@@ -20,12 +22,15 @@ def _pyplot():
     return plt
 
 
-def _save(fig, path):
+def _save(fig, path, inputs=()):
+    """Write ``fig`` atomically (format from the suffix, PNG by default); never over an input."""
     path = Path(path)
+    fmt = path.suffix[1:].lower() or "png"
     try:
-        fig.savefig(path, dpi=130, bbox_inches="tight")
-    except OSError as exc:
-        raise PokeplanError(f"cannot write plot {path}: {exc.strerror}") from None
+        atomic_write(path, lambda fh: fig.savefig(fh, format=fmt, dpi=130, bbox_inches="tight"), what="plot",
+                     inputs=inputs, name="plot")
+    except ValueError as exc:  # matplotlib: an unknown format
+        raise PokeplanError(f"cannot write plot {path}: {exc}") from None
     finally:
         _pyplot().close(fig)
 
@@ -41,7 +46,7 @@ def busiest_contact(s, window: float) -> float:
 
 
 def plot_exploration(spec: ObjectSpec, arrays: dict, path, contact_s: float | None = None,
-                     window_m: float = 0.004, max_pushes: int = 40):
+                     window_m: float = 0.004, max_pushes: int = 40, inputs=()):
     """Fig. 3 of Kayser et al.: pushes that share (nearly) one contact point.
 
     Draws, in the object frame before the push, the object's footprint, each
@@ -52,7 +57,9 @@ def plot_exploration(spec: ObjectSpec, arrays: dict, path, contact_s: float | No
     plt = _pyplot()
     s_all = arrays["s"]
     window = window_m / spec.contour.perimeter
-    s0 = busiest_contact(s_all, window) if contact_s is None else float(contact_s) % 1.0
+    if contact_s is not None:
+        contact_s = number(contact_s, "contact_s", 0.0, 1.0, high_open=True)
+    s0 = busiest_contact(s_all, window) if contact_s is None else contact_s
     ds = np.abs(se2.wrap_angle(2 * np.pi * (s_all - s0))) / (2 * np.pi)
     idx = np.flatnonzero(ds <= window)[:max_pushes]
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 5))
@@ -85,7 +92,7 @@ def plot_exploration(spec: ObjectSpec, arrays: dict, path, contact_s: float | No
     ax2.set_xlabel("dx (m)")
     ax2.locator_params(axis="x", nbins=5)
     ax2.set_ylabel("dy (m)")
-    _save(fig, path)
+    _save(fig, path, inputs)
     return s0, len(idx)
 
 
@@ -101,16 +108,16 @@ def _prediction_panels(axes, pred, true):
         ax.set_aspect("equal")
 
 
-def plot_predictions(pred, true, path, title: str = ""):
+def plot_predictions(pred, true, path, title: str = "", inputs=()):
     """Predicted against true displacement, one panel each for x, y and gamma."""
     plt = _pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(13, 4.3))
     _prediction_panels(axes, np.asarray(pred), np.asarray(true))
     fig.suptitle(title)
-    _save(fig, path)
+    _save(fig, path, inputs)
 
 
-def plot_fit(result, path, title: str = ""):
+def plot_fit(result, path, title: str = "", inputs=()):
     """Learning curves and test-split predictions of a :class:`pokeplan.model.FitResult`."""
     plt = _pyplot()
     fig, axes = plt.subplots(1, 4, figsize=(17, 4.3))
@@ -124,7 +131,7 @@ def plot_fit(result, path, title: str = ""):
     ax.legend(fontsize=8)
     _prediction_panels(axes[1:], result.test_predictions, result.test_targets)
     fig.suptitle(title)
-    _save(fig, path)
+    _save(fig, path, inputs)
 
 
 def _draw_scene(ax, scene):
@@ -147,7 +154,7 @@ def _finish_table_axes(ax, scene, title):
     ax.legend(loc="upper right", fontsize=8)
 
 
-def plot_plan(plan, scene, spec: ObjectSpec, path, title: str = ""):
+def plot_plan(plan, scene, spec: ObjectSpec, path, title: str = "", inputs=()):
     """Fig. 2 of Kayser et al.: obstacles, the explored tree (black), the object's footprint
     along the plan, the goal (green) and the pushes as arrows."""
     plt = _pyplot()
@@ -175,10 +182,10 @@ def plot_plan(plan, scene, spec: ObjectSpec, path, title: str = ""):
     ax.plot(*plan.poses[:, :2].T, color="tab:red", lw=0.8, ls="--", zorder=4)
     _finish_table_axes(ax, scene, title or f"{plan.planner}: {plan.status}, {plan.num_pushes} pushes, tree "
                                            f"{plan.tree_size} nodes, {plan.planning_time_s:.2f} s")
-    _save(fig, path)
+    _save(fig, path, inputs)
 
 
-def plot_run(record, scene, spec: ObjectSpec, path, title: str = ""):
+def plot_run(record, scene, spec: ObjectSpec, path, title: str = "", inputs=()):
     """The executed trajectory (observed poses, blue) over the plans (dashed), the goal in green."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(8, 6.5))
@@ -201,17 +208,16 @@ def plot_run(record, scene, spec: ObjectSpec, path, title: str = ""):
             ax.plot(*s.observed_pose[:2], "x", color="tab:red", ms=8, mew=2, zorder=6)
     _finish_table_axes(ax, scene, title or f"{record.policy}: {record.reason}, {record.num_pushes} pushes, "
                                            f"{record.num_replans} replans (red x)")
-    _save(fig, path)
+    _save(fig, path, inputs)
 
 
-def save_gif(frames, path, fps: int = 4):
+def save_gif(frames, path, fps: int = 4, inputs=()):
     """Write RGB frames (list of (H, W, 3) uint8) as an animated GIF."""
     from PIL import Image
 
     if not frames:
         raise PokeplanError("no frames to record")
     images = [Image.fromarray(f) for f in frames]
-    try:
-        images[0].save(path, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
-    except OSError as exc:
-        raise PokeplanError(f"cannot write {path}: {exc}") from None
+    atomic_write(path, lambda fh: images[0].save(fh, format="GIF", save_all=True, append_images=images[1:],
+                                                 duration=int(1000 / fps), loop=0),
+                 what="recording", inputs=inputs, name="record")

@@ -38,20 +38,22 @@ from __future__ import annotations
 
 import math
 import re
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from . import se2
-from .errors import PokeplanError
+from .errors import InvalidArgumentType, PokeplanError
 from .objects import Contour
+from .validate import parse_toml, read_text
 
 __all__ = ["Obstacle", "Scene", "load_scene", "scene_from_toml", "builtin_scene_names", "SceneError",
            "DEFAULT_WORKSPACE"]
 
 DEFAULT_WORKSPACE = (-0.5, 0.5, -0.4, 0.4)  # x_min, x_max, y_min, y_max (m)
+MAX_WORKSPACE = 20.0  # m: every workspace coordinate lies within +-MAX_WORKSPACE
+MAX_OBSTACLES = 1000
 
 
 class SceneError(PokeplanError):
@@ -129,10 +131,26 @@ class Scene:
     source: str = ""
 
     def __post_init__(self):
-        x0, x1, y0, y1 = self.workspace
+        ws = self.workspace
+        if not (isinstance(ws, (tuple, list)) and len(ws) == 4 and all(_is_number(v) for v in ws)):
+            raise SceneError(f"workspace must be four finite numbers (x_min, x_max, y_min, y_max), got {ws!r:.60}")
+        x0, x1, y0, y1 = (float(v) for v in ws)
         if not (x0 < x1 and y0 < y1):
             raise SceneError(f"workspace needs x_min < x_max and y_min < y_max, got {self.workspace}")
-        object.__setattr__(self, "obstacles", tuple(self.obstacles))
+        if max(abs(x0), abs(x1), abs(y0), abs(y1)) > MAX_WORKSPACE:
+            raise SceneError(f"workspace {list(ws)} reaches past +-{MAX_WORKSPACE:g} m (sizes are in meters)")
+        object.__setattr__(self, "workspace", (x0, x1, y0, y1))
+        if isinstance(self.obstacles, (str, bytes)) or not hasattr(self.obstacles, "__iter__"):
+            raise SceneError("obstacles must be a sequence of Obstacle")
+        obstacles = tuple(self.obstacles)
+        if not all(isinstance(o, Obstacle) for o in obstacles):
+            raise SceneError("obstacles must be Obstacle objects (Obstacle.box, .cylinder, .polygon)")
+        if len(obstacles) > MAX_OBSTACLES:
+            raise SceneError(f"a scene holds at most {MAX_OBSTACLES} obstacles, got {len(obstacles)}")
+        for o in obstacles:
+            if not np.all(np.abs(o.footprint) <= 2 * MAX_WORKSPACE):
+                raise SceneError(f"obstacle {o.name!r} reaches past +-{2 * MAX_WORKSPACE:g} m (sizes are in meters)")
+        object.__setattr__(self, "obstacles", obstacles)
 
     def contains(self, points, margin: float = 0.0):
         """True where points (N, 2) lie inside the workspace shrunk by margin (m)."""
@@ -196,6 +214,8 @@ def load_scene(path=None) -> Scene:
         return Scene()
     if isinstance(path, Scene):
         return path
+    if not isinstance(path, (str, Path)):
+        raise InvalidArgumentType(f"scene must be a Scene, a built-in name or a .toml path, got {type(path).__name__}")
     name = str(path)
     if not name.endswith(".toml") and not Path(name).exists() and name in builtin_scene_names():
         from importlib import resources
@@ -205,15 +225,12 @@ def load_scene(path=None) -> Scene:
     path = Path(path)
     if not path.is_file():
         raise SceneError(f"scene file {path} does not exist (built-ins: {', '.join(builtin_scene_names())})")
-    text = path.read_text()
+    text = read_text(path, "scene file", SceneError)
     return scene_from_toml(text, str(path), base=path.parent)
 
 
 def scene_from_toml(text: str, where: str = "<scene>", base: Path | None = None) -> Scene:
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise SceneError(f"{where}: malformed TOML: {exc}") from None
+    data = parse_toml(text, where, SceneError)
 
     def fail(index, key, msg):
         line = _line_of(text, index, key)
@@ -225,6 +242,8 @@ def scene_from_toml(text: str, where: str = "<scene>", base: Path | None = None)
     if unknown:
         raise SceneError(f"{where}: unknown top-level field(s) {', '.join(sorted(unknown))}")
     ws = data.get("workspace", {})
+    if not isinstance(ws, dict):
+        raise SceneError(f"{where}: 'workspace' must be a table ([workspace] with x = [min, max], y = [min, max])")
     bounds = list(DEFAULT_WORKSPACE)
     for k, (i, j) in (("x", (0, 1)), ("y", (2, 3))):
         if k in ws:
@@ -239,8 +258,14 @@ def scene_from_toml(text: str, where: str = "<scene>", base: Path | None = None)
     raw = data.get("obstacles", [])
     if not isinstance(raw, list):
         raise SceneError(f"{where}: 'obstacles' must be an array of tables ([[obstacles]])")
+    if len(raw) > MAX_OBSTACLES:
+        raise SceneError(f"{where}: a scene holds at most {MAX_OBSTACLES} obstacles, got {len(raw)}")
     for i, ob in enumerate(raw):
+        if not isinstance(ob, dict):
+            raise SceneError(f"{where}: obstacle {i + 1} must be a table ([[obstacles]]), got {type(ob).__name__}")
         kind = ob.get("type")
+        if not isinstance(kind, str):
+            kind = repr(kind)
         if kind not in _FIELDS:
             fail(i, "type", f"must be one of box, cylinder, polygon, mesh (got {kind!r})")
         need, opt = _FIELDS[kind]
@@ -248,7 +273,9 @@ def scene_from_toml(text: str, where: str = "<scene>", base: Path | None = None)
             raise SceneError(f"{where}: obstacle {i + 1} ({kind}): missing field '{key}'")
         for key in sorted(set(ob) - need - opt):
             fail(i, key, f"is not a {kind} field")
-        name = str(ob.get("name", f"{kind} {i + 1}"))
+        name = ob.get("name", f"{kind} {i + 1}")
+        if not isinstance(name, str) or len(name) > 100:
+            fail(i, "name", "must be a string of at most 100 characters")
         height = ob.get("height", 0.1)
         if not (_is_number(height) and height > 0):
             fail(i, "height", "must be a positive number (m)")
@@ -277,12 +304,16 @@ def scene_from_toml(text: str, where: str = "<scene>", base: Path | None = None)
                 obstacles.append(_mesh_obstacle(ob, i, name, height, base, fail))
         except SceneError:
             raise
-    return Scene(tuple(bounds), tuple(obstacles), source=where)
+    try:
+        return Scene(tuple(bounds), tuple(obstacles), source=where)
+    except SceneError as exc:
+        raise SceneError(f"{where}: {exc}") from None
 
 
 def _mesh_obstacle(ob, i, name, height, base, fail) -> Obstacle:
-    import trimesh
     from scipy.spatial import ConvexHull, QhullError
+
+    from .meshes import read_mesh_vertices
 
     f = Path(str(ob["file"]))
     path = f if base is None or f.is_absolute() else base / f
@@ -291,11 +322,11 @@ def _mesh_obstacle(ob, i, name, height, base, fail) -> Obstacle:
     scale = ob.get("scale", 1.0)
     if not (_is_number(scale) and scale > 0):
         fail(i, "scale", "must be a positive number")
+    verts = read_mesh_vertices(path, scale, f"obstacle {i + 1}", SceneError)
     try:
-        verts = np.asarray(trimesh.load(str(path), force="mesh").vertices, dtype=float) * scale
         hull = ConvexHull(verts[:, :2])
-    except (QhullError, ValueError, IndexError, Exception) as exc:  # trimesh raises many kinds
-        fail(i, "file", f"does not load as a mesh ({exc})")
+    except (QhullError, ValueError) as exc:
+        fail(i, "file", f"is a flat or degenerate mesh ({str(exc)[:60]})")
     center = ob.get("center", [0.0, 0.0])
     pts = se2.transform_points(np.array([center[0], center[1], float(ob.get("yaw", 0.0))]), verts[hull.vertices, :2])
     h = float(ob.get("height", max(float(np.ptp(verts[:, 2])), 1e-3)))

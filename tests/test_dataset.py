@@ -62,7 +62,7 @@ def test_killed_writer_loses_at_most_the_push_in_flight(tmp_path):
         time.sleep(0.2)
     assert not _alive(workers)
     # resuming the killed file appends
-    s = explore(load_object("box_uniform"), 5, path)
+    s = explore(load_object("box_uniform"), 5, path, add=True)
     assert s.total_in_file == n + 5
 
 

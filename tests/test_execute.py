@@ -110,10 +110,10 @@ def test_bad_runs():
         from pokeplan.scene import load_scene
 
         simulate_run((0.25, 0, 0), start=(0.0, -0.2, 0.0), scene=load_scene("wall_gap"))
-    with pytest.raises(PokeplanError, match="push budget"):
+    with pytest.raises(PokeplanError, match="max_pushes must be at least 1"):
         ExecutionOptions(max_pushes=0)
     res = CliRunner().invoke(main, ["run", "--goal", "0.2,0,0", "--max-pushes", "0"])
-    assert res.exit_code == 2 and "push budget" in res.output
+    assert res.exit_code == 2 and "--max-pushes must be at least 1, got 0" in res.output
 
 
 def test_cli_run_json_plot(tmp_path):

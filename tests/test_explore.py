@@ -78,7 +78,7 @@ def test_resume_appends_new_pushes(tmp_path):
     spec = load_object("box_uniform")
     path = tmp_path / "d.sqlite"
     explore(spec, 10, path, seed=0)
-    s = explore(spec, 12, path, seed=0)
+    s = explore(spec, 22, path, seed=0)  # samples is the total to reach: 12 more
     assert s.run_id == 2 and s.written == 12 and s.total_in_file == 22
     with Dataset.open(path) as ds:
         a = ds.arrays()

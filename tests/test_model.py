@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from pokeplan.dataset import Dataset
+from pokeplan.errors import InvalidArgument
 from pokeplan.explore import explore
 from pokeplan.model import (ForwardModel, ModelConfig, ModelError, check_training_data, encode_features,
                             fit, load_model, search, se2_loss_torch)
@@ -127,8 +128,10 @@ def test_bad_training_data():
         check_training_data(f, t)
     with pytest.raises(ModelError, match="mixes objects"):
         check_training_data(f, np.zeros((60, 3)), ["a"] * 30 + ["b"] * 30)
-    with pytest.raises(ModelError):
+    with pytest.raises(InvalidArgument, match="hidden width must be at least 1"):
         ModelConfig(hidden=(0,))
+    with pytest.raises(InvalidArgument, match="learning_rate"):
+        ModelConfig(learning_rate=1e12)
 
 
 def test_bad_model_files(small_fit, tmp_path):

@@ -5,7 +5,7 @@ import pytest
 from scipy import stats
 
 from pokeplan import se2
-from pokeplan.errors import ObjectSpecError
+from pokeplan.errors import ObjectSpecError, PokeplanError
 from pokeplan.objects import Contour, PushBounds, builtin_object_names, load_object
 
 
@@ -55,9 +55,13 @@ def test_control_bounds(rng):
     assert u[:, 1].min() < -0.29 and u[:, 1].max() > 0.29
 
 
-@pytest.mark.parametrize("bad", [dict(beta_max=0.0), dict(beta_max=2.0), dict(d_min=-0.01), dict(d_min=0.05, d_max=0.02)])
-def test_bad_bounds_rejected(bad):
-    with pytest.raises(ObjectSpecError):
+@pytest.mark.parametrize("bad,match", [(dict(beta_max=0.0), "beta_max must be > 0"),
+                                       (dict(beta_max=2.0), "beta_max must be < 1.5708"),
+                                       (dict(d_min=-0.01), "d_min must be > 0 m"),
+                                       (dict(d_max=float("inf")), "d_max must be a finite number"),
+                                       (dict(d_min=0.05, d_max=0.02), "d_min <= d_max")])
+def test_bad_bounds_rejected(bad, match):
+    with pytest.raises(PokeplanError, match=match):
         PushBounds(**bad)
 
 

@@ -12,6 +12,7 @@ from pokeplan import se2
 from pokeplan.cli import main
 from pokeplan.model import load_model
 from pokeplan.objects import ObjectSpec
+from pokeplan.errors import InvalidArgument, InvalidArgumentType
 from pokeplan.planner import GoalRegion, Planner, PlanningError
 from pokeplan.scene import Obstacle, Scene, load_scene
 
@@ -150,8 +151,22 @@ def test_bad_queries(model):
         planner.plan((-0.25, 0, 0), (0.0, -0.2, 0.0))
     with pytest.raises(PlanningError, match="start pose .* outside the workspace"):
         planner.plan((0.9, 0, 0), (0.25, 0, 0))
-    with pytest.raises(PlanningError, match="time limit"):
+    with pytest.raises(InvalidArgument, match="time_limit must be > 0"):
         planner.plan((-0.25, 0, 0), (0.25, 0, 0), time_limit=0)
+    with pytest.raises(InvalidArgumentType, match="time_limit must be a number"):
+        planner.plan((-0.25, 0, 0), (0.25, 0, 0), time_limit="5")
+    with pytest.raises(InvalidArgumentType, match="start must be a pose"):
+        planner.plan("0,0,0", (0.25, 0, 0))
+    with pytest.raises(InvalidArgument, match="goal must be a pose"):
+        planner.plan((-0.25, 0, 0), (0.25, 0))
+    with pytest.raises(InvalidArgument, match="seed must be a non-negative integer"):
+        planner.plan((-0.25, 0, 0), (0.25, 0, 0), seed=-1)
+    with pytest.raises(InvalidArgument, match="position_tolerance must be a finite number"):
+        Planner(model, position_tolerance=float("nan"))
+    with pytest.raises(InvalidArgument, match="k must be at most 4096"):
+        Planner(model, k=100_000_000)
+    with pytest.raises(InvalidArgumentType, match="scene must be a Scene"):
+        Planner(model, scene=3)
     with pytest.raises(PlanningError, match="unknown planner"):
         Planner(model, planner="astar")
     with pytest.raises(PlanningError, match="SST cannot be built from Python"):
@@ -202,7 +217,7 @@ def test_cli_json_validates_against_the_schema(tmp_path):
     (["--goal", "0.25,0,0", "--start", "0,0,0", "--scene", "wall_gap"], "start pose"),
     (["--goal", "0.2,0,0", "--planner", "astar"], "unknown planner 'astar'"),
     (["--goal", "0.2,0,0", "--model", "no_such_model"], "unknown model 'no_such_model'"),
-    (["--goal", "0.2,0,0", "--time-limit", "-1"], "time limit must be positive"),
+    (["--goal", "0.2,0,0", "--time-limit", "-1"], "--time-limit must be > 0 s, got -1"),
     (["--goal", "0.2,0,0", "--scene", "missing.toml"], "does not exist"),
 ])
 def test_cli_errors_are_one_line(args, msg, tmp_path, monkeypatch):
@@ -252,3 +267,36 @@ def test_kayser_planner_exports_its_tree_as_ompl_planner_data(model, monkeypatch
     monkeypatch.setattr(planner_module, "_make_kayser_class", with_export)
     plan = Planner(model).plan((0, 0, 0), (0.2, 0.1, 0.5), seed=0)
     assert seen == {"vertices": plan.tree_size, "edges": plan.tree_size - 1, "start": 1}
+
+
+def test_the_time_limit_holds_with_the_largest_k(model):
+    """The biggest extension the options allow (k = 4096 candidates, 256 full push checks) still
+    stops close to the limit: the termination condition is checked inside the extension."""
+    from pokeplan.planner import MAX_K
+
+    planner = Planner(model, load_scene("u_trap"), k=MAX_K, max_push_checks=256)
+    plan = planner.plan((0.0, 0.0, 0.0), (0.3, 0.0, 0.0), time_limit=0.3, seed=1)
+    assert plan.status in ("approximate", "failed")  # 0.3 s is far too short for the U-trap at this k
+    assert plan.planning_time_s < 0.3 + 1.0
+    with pytest.raises(InvalidArgument, match="k must be at most 4096"):
+        Planner(model, k=MAX_K + 1)
+    with pytest.raises(InvalidArgument, match="max_push_checks must be at most 256"):
+        Planner(model, max_push_checks=1000)
+    with pytest.raises(InvalidArgument, match="max_iterations must be at most"):
+        Planner(model, max_iterations=10**12)
+
+
+def test_inf_time_limit_needs_a_budget(model):
+    planner = Planner(model, max_iterations=20)
+    plan = planner.plan((0.0, 0.0, 0.0), (0.2, 0.1, 0.5), time_limit=math.inf, seed=0)
+    assert plan.status in ("exact", "approximate")
+    with pytest.raises(InvalidArgument, match="time_limit must be a finite number"):
+        Planner(model).plan((0.0, 0.0, 0.0), (0.2, 0.1, 0.5), time_limit=math.inf)
+
+
+def test_goal_angles_are_wrapped_and_absurd_ones_refused(model):
+    planner = Planner(model, max_iterations=300)
+    plan = planner.plan((0.0, 0.0, 0.0), (0.2, 0.0, 2 * math.pi + 0.3), time_limit=10, seed=0)
+    assert plan.goal[2] == pytest.approx(0.3)
+    with pytest.raises(InvalidArgument, match="not a plausible angle"):
+        planner.plan((0.0, 0.0, 0.0), (0.2, 0.0, 1e300))

@@ -16,6 +16,11 @@ weights file does not need, so loading never runs code from the file.
 ``pokeplan pushnet import ORIGINAL.pth.tar --out MODEL.safetensors`` converts
 one into the project's safe format. pokeplan ships no Push-Net weights
 (the published ones are GPL-3.0 data of their authors).
+
+Whatever the source (a published checkpoint, a converted file, a training
+run), the weights must be exactly the variant's: the tensor names and shapes
+of :func:`pokeplan.pushnet.network.parameter_shapes`, all float32; anything
+else raises :class:`CheckpointError` with a one-line message.
 """
 
 from __future__ import annotations
@@ -27,10 +32,11 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import PokeplanError
-from ..files import atomic_write
+from ..files import atomic_write, check_output
 from .checkpoint import CheckpointError, UnsafeCheckpoint, read_legacy_checkpoint
 
-__all__ = ["load", "PushNet", "ScoreResult", "convert", "UnsafeCheckpoint", "CheckpointError", "MASK_SHAPE"]
+__all__ = ["load", "PushNet", "ScoreResult", "convert", "check_weights", "UnsafeCheckpoint", "CheckpointError",
+           "MASK_SHAPE"]
 
 MASK_SHAPE = (106, 128)
 FORMAT_VERSION = 1
@@ -62,6 +68,46 @@ def _variant_of(state_dict: dict, arch: str = "") -> str:
     return "push_net_sim" if arch.endswith("_sim") or "_sim_" in arch else "push_net"
 
 
+def _short(name) -> str:
+    return repr(name[:60]) if isinstance(name, str) else f"a {type(name).__name__}"
+
+
+def check_weights(state_dict, variant: str) -> dict[str, np.ndarray]:
+    """``state_dict`` as float32 arrays if it holds exactly ``variant``'s tensors (names, shapes,
+    dtype float32); CheckpointError otherwise."""
+    from .network import VARIANTS, parameter_shapes
+
+    if not isinstance(variant, str) or variant not in VARIANTS:
+        raise CheckpointError(f"unknown Push-Net variant {_short(variant)}; expected one of {', '.join(VARIANTS)}")
+    if not isinstance(state_dict, dict):
+        raise CheckpointError(f"the weights of {variant} are a {type(state_dict).__name__}, not a mapping of tensors")
+    expected = parameter_shapes(variant)
+    bad = [k for k in state_dict if not isinstance(k, str)]
+    if bad:
+        kind = type(bad[0]).__name__
+        raise CheckpointError(f"the weights of {variant} have a tensor named by {'an' if kind[0] in 'aeiou' else 'a'} "
+                              f"{kind}, not a string")
+    missing = [k for k in expected if k not in state_dict]
+    unexpected = [k for k in state_dict if k not in expected]
+    if missing or unexpected:
+        parts = ([f"missing {', '.join(_short(k) for k in missing[:3])}{' ...' if len(missing) > 3 else ''}"]
+                 if missing else []) + \
+                ([f"unexpected {', '.join(_short(k) for k in unexpected[:3])}{' ...' if len(unexpected) > 3 else ''}"]
+                 if unexpected else [])
+        raise CheckpointError(f"the weights do not fit {variant}: {'; '.join(parts)}")
+    out = {}
+    for name, shape in expected.items():
+        v = state_dict[name]
+        if not isinstance(v, np.ndarray):
+            raise CheckpointError(f"the weights do not fit {variant}: {name} is a {type(v).__name__}, not a tensor")
+        if v.dtype != np.float32:
+            raise CheckpointError(f"the weights do not fit {variant}: {name} is {v.dtype}, not float32")
+        if v.shape != shape:
+            raise CheckpointError(f"the weights do not fit {variant}: {name} has shape {v.shape}, expected {shape}")
+        out[name] = v
+    return out
+
+
 class PushNet:
     """A loaded Push-Net variant, ready to score candidates (CPU, float32, no gradients)."""
 
@@ -70,16 +116,16 @@ class PushNet:
 
         from .network import PushNetModule
 
+        weights = check_weights(state_dict, variant)
         self.variant = variant
         self.meta = dict(meta or {})
         self.module = PushNetModule(variant)
+        self._state_dict = {k: np.array(v, dtype=np.float32) for k, v in weights.items()}  # own, writable copies
         try:
-            self.module.load_state_dict({k: torch.as_tensor(np.asarray(v, dtype=np.float32))
-                                         for k, v in state_dict.items()}, strict=True)
+            self.module.load_state_dict({k: torch.from_numpy(v) for k, v in self._state_dict.items()}, strict=True)
         except RuntimeError as exc:
             raise CheckpointError(f"the weights do not fit {variant}: {str(exc).splitlines()[0]}") from None
         self.module.eval()
-        self._state_dict = {k: np.asarray(v, dtype=np.float32) for k, v in state_dict.items()}
 
     @property
     def has_com(self) -> bool:
@@ -99,8 +145,9 @@ class PushNet:
         return ScoreResult(sim.double().numpy(), None if com is None else com.double().numpy(),
                            None if st is None else st[0], None if st is None else st[1])
 
-    def save(self, path) -> Path:
-        """Write the project's safe format: safetensors plus JSON metadata, atomically."""
+    def save(self, path, inputs=()) -> Path:
+        """Write the project's safe format: safetensors plus JSON metadata, atomically;
+        never over one of ``inputs`` or an existing dataset."""
         from safetensors.numpy import save as st_save
 
         path = Path(path)
@@ -108,7 +155,7 @@ class PushNet:
             raise PokeplanError(f"{path} is a directory; give a file name such as push_net.safetensors")
         meta = dict(self.meta, format_version=FORMAT_VERSION, variant=self.variant)
         blob = st_save(self._state_dict, metadata={_META_KEY: json.dumps(meta, sort_keys=True)})
-        return atomic_write(path, lambda fh: fh.write(blob), what="Push-Net model")
+        return atomic_write(path, lambda fh: fh.write(blob), what="Push-Net model", inputs=inputs)
 
 
 def _check_mask(mask, name) -> np.ndarray:
@@ -132,31 +179,66 @@ def load(path) -> PushNet:
         ckpt = read_legacy_checkpoint(path)
         if not isinstance(ckpt, dict) or "state_dict" not in ckpt:
             raise CheckpointError(f"{path} holds no state_dict")
-        arch = str(ckpt.get("arch", ""))
+        arch = ckpt.get("arch", "")
+        arch = arch[:200] if isinstance(arch, str) else ""
+        epoch = ckpt.get("epoch")
+        epoch = epoch if type(epoch) is int and abs(epoch) < 2**63 else None  # meta must stay JSON
         sd = ckpt["state_dict"]
-        return PushNet(sd, _variant_of(sd, arch), {"source": path.name, "arch": arch,
-                                                   "epoch": ckpt.get("epoch")})
+        if not isinstance(sd, dict):
+            raise CheckpointError(f"{path}: the state_dict is a {type(sd).__name__}, not a mapping of tensors")
+        return _network(path, sd, _variant_of(sd, arch), {"source": path.name, "arch": arch, "epoch": epoch})
+    return _network(path, *_read_converted(path))
+
+
+def _network(path, state_dict, variant, meta) -> PushNet:
+    try:
+        return PushNet(state_dict, variant, meta)
+    except CheckpointError as exc:
+        raise CheckpointError(f"{path}: {exc}") from None
+
+
+def _read_converted(path: Path):
+    """(tensors, variant, meta) of a converted .safetensors Push-Net; CheckpointError for anything else."""
     from safetensors import SafetensorError
     from safetensors.numpy import load as st_load
 
-    data = path.read_bytes()
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise CheckpointError(f"cannot read {path}: {exc.strerror}") from None
     try:
         tensors = st_load(data)
         header = json.loads(data[8:8 + int.from_bytes(data[:8], "little")])
-    except (SafetensorError, ValueError, UnicodeDecodeError) as exc:
-        raise CheckpointError(f"{path} is neither a Push-Net checkpoint nor a converted model ({exc})") from None
-    raw = (header.get("__metadata__") or {}).get(_META_KEY)
-    if raw is None:
+    except (SafetensorError, ValueError, TypeError, KeyError, UnicodeDecodeError, OverflowError, MemoryError,
+            RecursionError) as exc:
+        reason = str(exc).splitlines()[0][:160] if str(exc) else type(exc).__name__
+        raise CheckpointError(f"{path} is neither a Push-Net checkpoint nor a converted model ({reason})") from None
+    raw = (header.get("__metadata__") or {}).get(_META_KEY) if isinstance(header, dict) else None
+    if not isinstance(raw, str):
         raise CheckpointError(f"{path} is a safetensors file but not a converted Push-Net")
-    meta = json.loads(raw)
-    if int(meta.get("format_version", 0)) > FORMAT_VERSION:
-        raise CheckpointError(f"{path} has Push-Net format {meta['format_version']}; this pokeplan reads up to "
-                              f"{FORMAT_VERSION}")
-    return PushNet(tensors, meta["variant"], {k: v for k, v in meta.items() if k not in ("format_version",)})
+    try:
+        meta = json.loads(raw)
+    except (ValueError, RecursionError):
+        meta = None
+    if not isinstance(meta, dict):
+        raise CheckpointError(f"{path}: its Push-Net metadata is not a JSON object")
+    version = meta.get("format_version", 0)
+    if type(version) is not int:
+        raise CheckpointError(f"{path}: its Push-Net format version is not an integer")
+    if version > FORMAT_VERSION:
+        raise CheckpointError(f"{path} has Push-Net format {version}; this pokeplan reads up to {FORMAT_VERSION}")
+    variant = meta.get("variant")
+    from .network import VARIANTS
+
+    if not isinstance(variant, str) or variant not in VARIANTS:
+        raise CheckpointError(f"{path}: its metadata names no Push-Net variant ({', '.join(VARIANTS)})")
+    return tensors, variant, {k: v for k, v in meta.items() if k not in ("format_version",)}
 
 
 def convert(checkpoint, out) -> PushNet:
-    """Read a published checkpoint safely and write it in the project's format."""
+    """Read a published checkpoint safely and write it in the project's format
+    (``out`` must not be ``checkpoint`` itself)."""
+    check_output(out, [checkpoint], "out")
     net = load(checkpoint)
-    net.save(out)
+    net.save(out, inputs=[checkpoint])
     return net

@@ -18,11 +18,34 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-__all__ = ["PushNetModule", "VARIANTS", "MASK_SHAPE"]
+__all__ = ["PushNetModule", "VARIANTS", "MASK_SHAPE", "parameter_shapes"]
 
 VARIANTS = ("push_net", "push_net_sim", "push_net_nomem")
 MASK_SHAPE = (106, 128)  # rows, columns
 ACTION_SCALE = (128.0, 106.0, 128.0, 106.0)
+
+
+def parameter_shapes(variant: str) -> dict[str, tuple[int, ...]]:
+    """The names and shapes of a variant's weights, in the published checkpoints' order (the
+    ``state_dict`` of :class:`PushNetModule`; all float32)."""
+    if variant not in VARIANTS:
+        raise ValueError(f"unknown Push-Net variant {variant!r}")
+    memory = variant != "push_net_nomem"
+    hidden = 80 if memory else 128
+    widths = (1, 16, 16, 32, 32)
+    shapes: dict[str, tuple[int, ...]] = {}
+    for i in range(4):
+        shapes[f"cnn.conv{i + 1}.0.weight"] = (widths[i + 1], widths[i], 3, 3)
+        shapes[f"cnn.conv{i + 1}.0.bias"] = (widths[i + 1],)
+    shapes.update({"linear_act.weight": (20, 4), "linear_act.bias": (20,),
+                   "linear_act_img_curr.weight": (hidden, 148), "linear_act_img_curr.bias": (hidden,),
+                   "linear_img_img.weight": (3, 128), "linear_img_img.bias": (3,)})
+    if memory:
+        shapes.update({"lstm.weight_ih_l0": (320, 80), "lstm.weight_hh_l0": (320, 80),
+                       "lstm.bias_ih_l0": (320,), "lstm.bias_hh_l0": (320,),
+                       "linear_fnext_out.weight": (128, 80), "linear_fnext_out.bias": (128,),
+                       "linear_com_out.weight": (2, 80), "linear_com_out.bias": (2,)})
+    return shapes
 
 
 class _Encoder(nn.Module):

@@ -15,7 +15,9 @@ is the per-dimension gap between target and outcome, ``(|dtheta| / (pi / 2),
 network's output. The first pair is the actual outcome itself (label 0).
 The COM label is the COM's position in the image, divided by (128, 106).
 Checkpoints (weights and optimizer, plain tensors, read with
-``torch.load(weights_only=True)``) are written every epoch and resume a run.
+``torch.load(weights_only=True)``) are written every epoch and resume a run;
+``resume`` takes only such a file (torch's zip format, the same variant, the
+model's tensor shapes) and raises CheckpointError, one line, for any other.
 """
 
 from __future__ import annotations
@@ -29,8 +31,10 @@ from pathlib import Path
 import numpy as np
 
 from .. import se2
-from ..errors import PokeplanError
-from ..files import atomic_write
+from ..errors import InvalidArgument, InvalidArgumentType, PokeplanError
+from ..files import atomic_write, check_output
+from ..validate import integer, number
+from ..validate import seed as validate_seed
 from ..objects import Contour, ObjectSpec
 from .masks import MaskView, pixel_actions_to_controls, render_mask, sample_actions
 
@@ -76,8 +80,11 @@ def collect(sequences: int, out, seed: int = 0, steps: int = 10, scale: float = 
     """Push random objects for ``sequences`` sequences of ``steps`` pushes; write ``out`` (.npz)."""
     from ..world import PushWorld
 
-    if sequences <= 0 or steps <= 0:
-        raise PokeplanError("need a positive number of sequences and steps")
+    sequences = integer(sequences, "sequences", 1, 1_000_000)
+    steps = integer(steps, "steps", 1, 1000)
+    seed = validate_seed(seed)
+    number(scale, "scale", 0.0005, 0.05, unit="m per pixel")
+    check_output(out, (), "out")
     rng = np.random.default_rng(seed)
     max_v = 24
     contours = np.full((sequences, max_v, 2), np.nan)
@@ -194,6 +201,20 @@ class TrainConfig:
     validation: float = 0.2
     seed: int = 0
 
+    def __post_init__(self):
+        from .network import VARIANTS
+
+        if self.variant not in VARIANTS:
+            raise InvalidArgument(f"variant must be one of {', '.join(VARIANTS)}, got {self.variant!r:.30}")
+        integer(self.epochs, "epochs", 1, 100_000)
+        integer(self.batch, "batch", 1, 4096)
+        integer(self.pairs, "pairs", 1, 100)
+        number(self.learning_rate, "learning_rate", 0.0, 1.0, low_open=True)
+        for key in ("c1", "c2", "c3"):
+            number(getattr(self, key), key, 0.0, 1e6)
+        number(self.validation, "validation", 0.0, 1.0, low_open=True, high_open=True)
+        validate_seed(self.seed)
+
 
 def _split(n: int, frac: float, seed: int):
     perm = np.random.default_rng(seed).permutation(n)
@@ -213,6 +234,11 @@ def train(data_path, out, config: TrainConfig | None = None, resume=None,
     from .network import PushNetModule, sequence_forward
 
     config = config or TrainConfig()
+    if not isinstance(config, TrainConfig):
+        raise InvalidArgumentType(f"config must be a TrainConfig, got {type(config).__name__}")
+    inputs = [data_path, resume]
+    check_output(out, inputs, "out")
+    check_output(str(out) + ".ckpt", [data_path], "out (its .ckpt)")
     data = _load_data(data_path)
     n = len(data["poses"])
     if n < 2:
@@ -225,11 +251,7 @@ def train(data_path, out, config: TrainConfig | None = None, resume=None,
     start_epoch, history = 0, []
     ckpt_path = Path(str(out) + ".ckpt")
     if resume:
-        state = torch.load(resume, weights_only=True)
-        net.load_state_dict(state["model"])
-        opt.load_state_dict(state["optimizer"])
-        start_epoch = int(state["epoch"]) + 1
-        history = [tuple(h) for h in state["history"].tolist()]
+        start_epoch, history = _resume(resume, net, opt, config.variant)
     rng = np.random.default_rng(config.seed)
     cache: dict = {}
     val_tensors = build_tensors(data, va, config.pairs, np.random.default_rng(config.seed + 1), scale, cache)
@@ -260,7 +282,7 @@ def train(data_path, out, config: TrainConfig | None = None, resume=None,
             val = float(loss_of(val_tensors))
         history.append((epoch, total / max(count, 1), val))
         state = {"model": net.state_dict(), "optimizer": opt.state_dict(), "epoch": torch.tensor(epoch),
-                 "history": torch.tensor(history)}
+                 "history": torch.tensor(history), "variant": config.variant}
         atomic_write(ckpt_path, lambda fh: torch.save(state, fh))
         if progress is not None:
             progress(epoch, total / max(count, 1), val)
@@ -269,6 +291,79 @@ def train(data_path, out, config: TrainConfig | None = None, resume=None,
                                             "data": str(data_path), "history": [list(h) for h in history]})
     trained.save(out)
     return trained, history
+
+
+def _resume(path, net, opt, variant: str):
+    """Load a training checkpoint (``OUT.ckpt`` of an earlier :func:`train`) into ``net`` and ``opt``;
+    returns (first epoch to run, history). CheckpointError, one line, for any other file."""
+    import zipfile
+
+    import torch
+
+    from .checkpoint import CheckpointError
+
+    path = Path(path)
+    what = "a pokeplan training checkpoint (the OUT.ckpt that `pokeplan pushnet train` writes)"
+    if not path.is_file():
+        raise CheckpointError(f"--resume: {path} does not exist or is not a file")
+    # torch.save's zip format only: torch.load would also take a legacy pickle file, whose storage sizes
+    # it allocates before reading them, and the records must be stored, not compressed, so that torch
+    # allocates no more than the file holds.
+    try:
+        with zipfile.ZipFile(path) as zf:
+            infos = zf.infolist()
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError):
+        raise CheckpointError(f"{path} is not {what}") from None
+    if any(i.compress_type != zipfile.ZIP_STORED for i in infos) or \
+            sum(i.file_size for i in infos) > path.stat().st_size:
+        raise CheckpointError(f"{path} is not {what} (its records are compressed or larger than the file)")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many types for a foreign file; all mean the same here
+        reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:160]
+        raise CheckpointError(f"{path} is not {what} ({reason})") from None
+
+    def bad(why):
+        return CheckpointError(f"{path} is not {what}: {why}")
+
+    if not isinstance(state, dict) or not {"model", "optimizer", "epoch", "history"} <= set(state):
+        raise bad("it lacks model, optimizer, epoch or history")
+    saved_variant = state.get("variant", variant)  # checkpoints of older pokeplans name none
+    if not isinstance(saved_variant, str):
+        raise bad("its variant is not a string")
+    if saved_variant != variant:
+        raise bad(f"it trains {saved_variant[:40]}, not {variant}")
+    model = state["model"]
+    expected = {k: tuple(v.shape) for k, v in net.state_dict().items()}
+    if not isinstance(model, dict) or set(model) != set(expected):
+        raise bad(f"its model is not a {variant} (other tensor names)")
+    for k, shape in expected.items():
+        v = model[k]
+        if not isinstance(v, torch.Tensor) or v.dtype != torch.float32 or tuple(v.shape) != shape:
+            raise bad(f"its {k} is not a float32 tensor of shape {shape}")
+    epoch, hist = state["epoch"], state["history"]
+    if isinstance(epoch, torch.Tensor) and epoch.numel() == 1 and not epoch.is_floating_point() \
+            and epoch.dtype != torch.bool:
+        epoch = int(epoch.item())
+    if type(epoch) is not int or epoch < 0:
+        raise bad("its epoch is not a non-negative integer")
+    if not isinstance(hist, torch.Tensor) or hist.ndim != 2 or hist.shape[1] != 3 or not hist.is_floating_point() \
+            or not bool(torch.isfinite(hist).all()):
+        raise bad("its history is not an (epochs, 3) table")
+    net.load_state_dict(model)
+    try:
+        opt.load_state_dict(state["optimizer"])
+    except (ValueError, KeyError, TypeError, IndexError, RuntimeError, AttributeError) as exc:
+        raise bad(f"its optimizer state does not fit ({str(exc)[:120]})") from None
+    for group in opt.param_groups:
+        for p in group["params"]:
+            st = opt.state.get(p, {})
+            if st and not {"step", "exp_avg", "exp_avg_sq"} <= set(st):
+                raise bad("its optimizer state is not Adam's")
+            for k in ("exp_avg", "exp_avg_sq"):
+                if k in st and (not isinstance(st[k], torch.Tensor) or st[k].shape != p.shape):
+                    raise bad("its optimizer state does not fit the model")
+    return epoch + 1, [tuple(h) for h in hist.tolist()]
 
 
 def evaluate_sim(net, data_path, pairs: int = 3, seed: int = 0, sequences=None) -> dict:
