@@ -310,6 +310,29 @@ def check_run_args(policies, workers: int = 2, max_pushes: int = 25, pushnet=Non
             validate.integer(max_pushes, "max_pushes", 1, 10_000))
 
 
+ROW_KEYS = {"key": str, "policy": str, "task": str, "object": str, "tolerance": str, "success": bool,
+            "pushes": int}
+
+
+def read_rows(path) -> list[dict]:
+    """The rows of a ``rows.jsonl`` that :func:`run_bench` wrote. Lines that are not such a row (a line
+    cut by an interrupted run, a foreign or damaged line) are skipped: their trials run again."""
+    try:
+        raw = Path(path).read_bytes()
+    except OSError as exc:
+        raise PokeplanError(f"cannot read {path}: {exc.strerror}") from None
+    rows = []
+    for line in raw.splitlines():
+        try:
+            r = json.loads(line.decode("utf-8"))
+        except (UnicodeDecodeError, ValueError, RecursionError):
+            continue
+        if (isinstance(r, dict) and all(isinstance(r.get(k), t) for k, t in ROW_KEYS.items())
+                and r["tolerance"] in TOLERANCES):
+            rows.append(r)
+    return rows
+
+
 def run_bench(trials, policies, out: Path | None = None, workers: int = 2, max_pushes: int = 25,
               progress: Callable[[dict], None] | None = None, pushnet=None) -> list[dict]:
     """Run every (trial, policy), in parallel, appending rows to ``out`` (JSON lines).
@@ -323,16 +346,15 @@ def run_bench(trials, policies, out: Path | None = None, workers: int = 2, max_p
         check_output(out, (), "out")
     done: dict[tuple[str, str], dict] = {}
     if out is not None and Path(out).exists():
-        for line in Path(out).read_text().splitlines():
-            try:
-                r = json.loads(line)
-                done[(r["key"], r["policy"])] = r
-            except (json.JSONDecodeError, KeyError):
-                continue  # a line cut by an interrupted run
+        for r in read_rows(out):
+            done[(r["key"], r["policy"])] = r
     jobs = [(t, p, max_pushes, None if pushnet is None else str(pushnet))
             for t in trials for p in policies if (t.key, p) not in done]
     rows = [done[(t.key, p)] for t in trials for p in policies if (t.key, p) in done]
-    fh = open(out, "a") if out is not None else None
+    try:
+        fh = open(out, "a") if out is not None else None
+    except OSError as exc:
+        raise PokeplanError(f"cannot append to {out}: {exc.strerror}") from None
     try:
         if workers <= 1:
             results = map(run_trial, jobs)

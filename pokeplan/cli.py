@@ -4,7 +4,7 @@ Every user error becomes one line on stderr and a non-zero exit code:
 2 for bad input, 3 for work that stopped early (the emergency radius, a plan
 that does not reach the goal region, a run that does not reach the goal, an
 exploration that did not write every sample), 4 for a run that lost the
-object (tipped or off the table), 130 for Ctrl-C or SIGTERM.
+object (tipped or off the table), 130 for Ctrl-C (and for SIGTERM during exploration).
 """
 
 from __future__ import annotations
@@ -17,6 +17,16 @@ from pathlib import Path
 import click
 
 from .errors import ExplorationStopped, InvalidArgument, InvalidArgumentType, PokeplanError
+
+
+def _usage_error(exc: click.UsageError):
+    """Click's parse errors as one line, exit code 2 (a group called without a command shows its help)."""
+    if isinstance(exc, getattr(click.exceptions, "NoArgsIsHelpError", ())):
+        click.echo(exc.format_message(), err=True)
+        raise click.exceptions.Exit(2)
+    sub = exc.ctx.command_path if exc.ctx is not None else "pokeplan"
+    click.echo(f"pokeplan: error: {exc.format_message()} (see {sub} --help)", err=True)
+    raise click.exceptions.Exit(2)
 
 
 class _Command(click.Command):
@@ -41,12 +51,20 @@ class _Group(click.Group):
     command_class = _Command
     group_class = type  # nested groups (dataset, pushnet) are _Groups too
 
+    def make_context(self, info_name, args, parent=None, **extra):
+        try:
+            return super().make_context(info_name, args, parent=parent, **extra)
+        except click.UsageError as exc:  # the group's own options (pokeplan --bogus)
+            _usage_error(exc)
+
     def invoke(self, ctx):
         try:
             return super().invoke(ctx)
         except PokeplanError as exc:
             click.echo(f"pokeplan: error: {exc}", err=True)
             ctx.exit(exc.exit_code)
+        except click.UsageError as exc:  # click's own parse errors, one line like ours
+            _usage_error(exc)
         except KeyboardInterrupt:
             click.echo("pokeplan: interrupted", err=True)
             ctx.exit(130)
@@ -238,8 +256,9 @@ def dataset_export(path, csv_path, npz_path):
 @dataset.command("plot")
 @click.argument("path", type=click.Path())
 @click.option("--out", type=click.Path(dir_okay=False), required=True, help="PNG to write.")
-@click.option("--contact", type=float, default=None, help="Contact parameter s in [0, 1) [default: busiest].")
-def dataset_plot(path, out, contact):
+@click.option("--contact", "contact_s", type=float, default=None,
+              help="Contact parameter s in [0, 1) [default: busiest].")
+def dataset_plot(path, out, contact_s):
     """Draw pushes that share a contact point and their outcomes (Fig. 3)."""
     from .dataset import Dataset
     from .plots import plot_exploration
@@ -247,7 +266,7 @@ def dataset_plot(path, out, contact):
     with Dataset.open(path) as ds:
         if len(ds) == 0:
             raise PokeplanError(f"{path} holds no samples")
-        s0, n = plot_exploration(ds.spec, ds.arrays(), out, contact_s=contact, inputs=[path])
+        s0, n = plot_exploration(ds.spec, ds.arrays(), out, contact_s=contact_s, inputs=[path])
     click.echo(f"wrote {out}: {n} pushes at contact s={s0:.3f}")
 
 
@@ -306,7 +325,8 @@ def fit(data, out, max_epochs, patience, hidden, activation, eta, learning_rate,
     if plot:
         check_output(plot, (data, out), "--plot")
     config = fm.ModelConfig(hidden=_parse_hidden(hidden), activation=activation, eta=eta, learning_rate=learning_rate,
-                            weight_decay=weight_decay, batch_size=batch_size, max_epochs=max_epochs, patience=patience)
+                            weight_decay=weight_decay, batch_size=batch_size, max_epochs=max_epochs,
+                            patience=patience).check_trainable()
     spec, a, ids = _load_training_data(data)
     fm.check_training_data(a["features"], a["displacement"], ids)
     quiet = as_json or None
@@ -586,6 +606,7 @@ def bench(tasks, objects, policies, pushnet_path, n_trials, scenes, scene_object
     from tqdm import tqdm
 
     from . import bench as bm
+    from .files import atomic_write
 
     task_list = [t for t in tasks.split(",") if t]
     policy_list = [p for p in policies.split(",") if p]
@@ -612,7 +633,7 @@ def bench(tasks, objects, policies, pushnet_path, n_trials, scenes, scene_object
                         progress=lambda r: bar.update(1), pushnet=pushnet_path)
     bar.close()
     text = bm.tables(rows)
-    (out_dir / "tables.md").write_text(text)
+    atomic_write(out_dir / "tables.md", lambda fh: fh.write(text), text=True, what="tables")
     if as_json:
         click.echo(json.dumps(rows))
     else:

@@ -27,6 +27,8 @@ from .scene import Obstacle, Scene
 
 __all__ = ["CollisionChecker"]
 
+_BLOCK = 1 << 18  # point-obstacle-edge pairs per block of the 2-D broad phase (a few MB per array)
+
 def _fcl():
     try:
         import fcl
@@ -110,15 +112,29 @@ class CollisionChecker:
         return fcl.Transform()
 
     # --- single bodies --------------------------------------------------------------------
-    def clearance_of(self, points) -> np.ndarray:
+    def clearance_of(self, points, stop=None) -> np.ndarray | None:
         """Distance (m) from points (N, 2) to the nearest obstacle edge; 0 for points inside one.
 
         Only a lower bound matters here: a body whose bounding circle around the
-        point has a smaller radius is certainly free.
+        point has a smaller radius is certainly free. Works in blocks of at most
+        ``_BLOCK`` point-edge pairs, so memory stays bounded however many
+        obstacles a scene has; ``stop()`` is checked between blocks, and a True
+        answer ends the call with None.
         """
         p = np.atleast_2d(np.asarray(points, float))
         if not len(self._edge_a):
             return np.full(len(p), np.inf)
+        rows = max(1, _BLOCK // len(self._edge_a))
+        if len(p) <= rows:
+            return self._clearance_block(p)
+        out = np.empty(len(p))
+        for i in range(0, len(p), rows):
+            if stop is not None and i and stop():
+                return None
+            out[i:i + rows] = self._clearance_block(p[i:i + rows])
+        return out
+
+    def _clearance_block(self, p) -> np.ndarray:
         rel = p[:, None, :] - self._edge_a[None]  # (N, E, 2)
         ab = self._edge_ab
         t = np.clip((rel[..., 0] * ab[:, 0] + rel[..., 1] * ab[:, 1]) / self._edge_len2, 0.0, 1.0)
@@ -169,13 +185,18 @@ class CollisionChecker:
         """True if the object at ``pose`` is inside the workspace and touches no obstacle."""
         return bool(self.in_workspace(pose)[0]) and self.pose_free(pose)
 
-    def poses_valid(self, poses) -> np.ndarray:
-        """pose_valid over poses (N, 3) -> (N,) bool."""
+    def poses_valid(self, poses, stop=None) -> np.ndarray | None:
+        """pose_valid over poses (N, 3) -> (N,) bool; None when ``stop()`` said so midway."""
         poses = np.atleast_2d(poses)
         ok = self.in_workspace(poses)
         if self._obstacles:
-            near = ok & (self.clearance_of(poses[:, :2]) <= self._object_radius)
-            for i in np.flatnonzero(near):
+            clear = self.clearance_of(poses[:, :2], stop)
+            if clear is None:
+                return None
+            near = ok & (clear <= self._object_radius)
+            for j, i in enumerate(np.flatnonzero(near)):
+                if stop is not None and j % 64 == 63 and stop():
+                    return None
                 ok[i] = not self._collides(self._place_object(poses[i]))
         return ok
 

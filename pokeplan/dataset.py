@@ -40,8 +40,8 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from .errors import DatasetError
-from .files import atomic_write
+from .errors import DatasetError, InvalidArgumentType
+from .files import atomic_write, check_output
 from .objects import ObjectSpec
 
 try:
@@ -108,7 +108,6 @@ class Dataset:
         self.spec = spec
         self.writable = writable
         self._lock_fd = lock_fd
-        self._new_sidecars: list[Path] = []  # -wal / -shm files a reader's connection made
         self.aborted_runs: list[int] = []  # runs found "running" with no writer, marked "aborted" on opening
 
     # --- opening ---------------------------------------------------------------
@@ -124,7 +123,10 @@ class Dataset:
         create the same new file at once get one complete file: the second
         opens it like any existing file.
         """
-        path = Path(path)
+        from .objects import load_object
+
+        path = _as_path(path)
+        spec = load_object(spec)
         if path.is_dir():
             raise DatasetError(f"{path} is a directory, not a dataset file")
         parent = path.parent
@@ -150,18 +152,11 @@ class Dataset:
         pokeplan dataset raises DatasetError. ``writable=True`` is
         :meth:`create` without the object check.
         """
-        path = Path(path)
+        path = _as_path(path)
         if writable:
             return cls._open_writer(path, None)
-        sidecars = [p for p in _sidecars(path) if not p.exists()]
-        try:
-            conn, spec = _open_checked(path, "cannot read it")
-        except BaseException:
-            _remove_empty_sidecars(path, sidecars)
-            raise
-        ds = cls(path, conn, spec, writable=False)
-        ds._new_sidecars = sidecars
-        return ds
+        conn, spec = _open_checked(path, "cannot read it")
+        return cls(path, conn, spec, writable=False)
 
     @classmethod
     def _open_writer(cls, path: Path, spec: ObjectSpec | None) -> "Dataset":
@@ -176,7 +171,6 @@ class Dataset:
             raise DatasetError(f"cannot append to {path}: its folder {path.parent} is not writable "
                                f"(SQLite keeps its write-ahead log {path.name}-wal beside the file)")
         lock_fd, locked = _lock_writer(path)
-        sidecars = [p for p in _sidecars(path) if not p.exists()]
         try:
             conn, have = _open_checked(path, "refusing to write to it (the file is left as it was)")
             conn.close()
@@ -190,7 +184,6 @@ class Dataset:
                 raise DatasetError(f"cannot append to {path}: {exc}") from None
             ds = cls(path, conn, have, writable=True, lock_fd=lock_fd)
         except BaseException:
-            _remove_empty_sidecars(path, sidecars, writer_check=not locked)  # with the lock, no writer shares them
             if lock_fd is not None:
                 os.close(lock_fd)
             raise
@@ -338,23 +331,25 @@ class Dataset:
         }
 
     def to_csv(self, path):
-        """Write every sample as CSV (one header line, one row per sample)."""
+        """Write every sample as CSV (one header line, one row per sample); never over this dataset."""
+        check_output(path, [self.path], "csv_path")
         self.check_values()
         rows = self._rows(f"SELECT id, {', '.join(_NAMES)} FROM samples ORDER BY id")
-        atomic_write(path, lambda fh: _write_csv(fh, ("id", *_NAMES), rows), text=True, error=DatasetError)
+        atomic_write(path, lambda fh: _write_csv(fh, ("id", *_NAMES), rows), text=True, error=DatasetError,
+                     inputs=[self.path], name="csv_path")
 
     def to_npz(self, path):
-        """Write :meth:`arrays` plus the object spec (JSON string) as a NumPy .npz."""
+        """Write :meth:`arrays` plus the object spec (JSON string) as a NumPy .npz; never over this dataset."""
+        check_output(path, [self.path], "npz_path")
         arrays = self.arrays()
         arrays["object_spec"] = np.array(json.dumps(self.spec.to_dict()))
-        atomic_write(path, lambda fh: np.savez(fh, **arrays), error=DatasetError)
+        atomic_write(path, lambda fh: np.savez(fh, **arrays), error=DatasetError, inputs=[self.path],
+                     name="npz_path")
 
     def close(self):
         if self._conn is not None:
             self._conn.close()
             self._conn = None
-            _remove_empty_sidecars(self.path, self._new_sidecars)
-            self._new_sidecars = []
         if self._lock_fd is not None:  # after the connection: its last checkpoint happens under the lock
             os.close(self._lock_fd)
             self._lock_fd = None
@@ -519,26 +514,10 @@ def _connect_read_only(path: Path, action: str) -> sqlite3.Connection:
         raise _read_error(path, exc) from None
 
 
-def _sidecars(path: Path) -> list[Path]:
-    return [path.with_name(path.name + "-wal"), path.with_name(path.name + "-shm")]
-
-
-def _remove_empty_sidecars(path: Path, created: list[Path], writer_check: bool = True):
-    """Remove the empty -wal and -shm a read-only connection left, so reading leaves the folder as it was.
-
-    Only files this reader created, only while the log is empty and no writer holds the lock
-    (a writer shares the -shm index and must keep it).
-    """
-    if not created:
-        return
-    wal = path.with_name(path.name + "-wal")
-    try:
-        if (wal.exists() and wal.stat().st_size > 0) or (writer_check and _writer_alive(path)):
-            return
-        for p in created:
-            p.unlink(missing_ok=True)
-    except OSError:
-        pass  # a read-only folder: nothing was created there anyway
+def _as_path(path) -> Path:
+    if not isinstance(path, (str, os.PathLike)) or not str(path):
+        raise InvalidArgumentType(f"path must be a dataset file path, got {type(path).__name__} {path!r:.40}")
+    return Path(path)
 
 
 def _is_damage(exc: sqlite3.Error) -> bool:

@@ -38,6 +38,6 @@ class InvalidArgumentType(PokeplanError, TypeError):
     """An argument of the wrong type (a pose given as a string, a float sample count)."""
 
 
-class OutputIsInput(PokeplanError):
+class OutputIsInput(InvalidArgument):
     """An output path that is one of the command's inputs, or an existing dataset that a
     non-dataset writer would replace."""

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 import multiprocessing as mp
+import os
 import multiprocessing.connection as mp_connection
 import pickle
 import queue as queue_mod
@@ -114,8 +115,6 @@ class ExploreConfig:
         for name, kind in (("bounds", PushBounds), ("zone", SafeZone), ("world", WorldConfig)):
             if not isinstance(getattr(self, name), kind):
                 raise InvalidArgumentType(f"{name} must be a {kind.__name__}, got {getattr(self, name)!r:.60}")
-        for name in ("beta_max", "d_min", "d_max"):  # PushBounds checks their order, not that they are finite
-            validate.number(getattr(self.bounds, name), f"bounds.{name}")
 
     def to_dict(self) -> dict:
         return {"bounds": asdict(self.bounds), "zone": asdict(self.zone), "world": asdict(self.world)}
@@ -284,7 +283,8 @@ def explore(spec: ObjectSpec, samples: int, out, seed: int = 0, workers: int = 1
     ``samples`` more are added whatever the file holds.
 
     Args:
-        spec: the object. samples: the total to reach (``add=True``: the
+        spec: the object (an ObjectSpec, a built-in name or a TOML path).
+            samples: the total to reach (``add=True``: the
             number to add), 1 to MAX_SAMPLES. out: dataset path.
         seed: run seed, 0 to 2**63 - 1. workers: processes, each with its own
             PyBullet world, 1 to MAX_WORKERS (the samples depend on both).
@@ -302,9 +302,18 @@ def explore(spec: ObjectSpec, samples: int, out, seed: int = 0, workers: int = 1
     with the summary as ``exc.summary`` (status "stopped" or "worker_lost");
     a worker's error raises PokeplanError (status "error").
     """
+    from .objects import load_object
+
+    spec = load_object(spec)
     samples = validate.integer(samples, "samples", 1, MAX_SAMPLES)
     workers = validate.integer(workers, "workers", 1, MAX_WORKERS)
     seed = validate.seed(seed)
+    if not isinstance(out, (str, os.PathLike)) or not str(out):
+        raise InvalidArgumentType(f"out must be a dataset path, got {type(out).__name__} {out!r:.40}")
+    if progress is not None and not callable(progress):
+        raise InvalidArgumentType(f"progress must be a callable or None, got {type(progress).__name__}")
+    if not isinstance(add, bool):
+        raise InvalidArgumentType(f"add must be True or False, got {add!r:.20}")
     if gui and workers > 1:
         raise InvalidArgument("--gui works with one worker only")
     config = ExploreConfig() if config is None else config

@@ -14,11 +14,12 @@ import re
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
-from .errors import OutputIsInput, PokeplanError
+from .errors import InvalidArgumentType, OutputIsInput, PokeplanError
 
 __all__ = ["atomic_write", "same_file", "check_output", "safe_slug", "is_sqlite_file"]
 
 _SQLITE_MAGIC = b"SQLite format 3\x00"
+_SQLITE_SIDECARS = ("-wal", "-shm", "-journal")
 _SLUG_RE = re.compile(r"[^A-Za-z0-9_.+-]+")
 
 
@@ -44,14 +45,23 @@ def is_sqlite_file(path) -> bool:
 
 def check_output(path, inputs: Iterable = (), name: str = "out", allow_sqlite: bool = False) -> Path:
     """Raise :class:`OutputIsInput` if writing ``path`` would replace one of ``inputs`` or,
-    unless ``allow_sqlite``, an existing SQLite dataset. ``name`` is the argument's name."""
+    unless ``allow_sqlite``, an existing SQLite dataset or one of its journal files (``-wal``,
+    ``-shm``, ``-journal``: a killed writer's last samples live there). ``name`` is the
+    argument's name. Inputs that are not paths (None, an object) are ignored."""
+    if not isinstance(path, (str, os.PathLike)) or not str(path):
+        raise InvalidArgumentType(f"{name} must be a file path, got {type(path).__name__}")
     path = Path(path)
     for src in inputs:
-        if src is not None and same_file(path, src):
+        if isinstance(src, (str, os.PathLike)) and str(src) and same_file(path, src):
             raise OutputIsInput(f"{name} {path} is the same file as the input {src}; "
                                 "refusing to overwrite it")
-    if not allow_sqlite and is_sqlite_file(path):
-        raise OutputIsInput(f"{name} {path} is an existing SQLite file (a dataset?); refusing to overwrite it")
+    if not allow_sqlite:
+        if is_sqlite_file(path):
+            raise OutputIsInput(f"{name} {path} is an existing SQLite file (a dataset?); refusing to overwrite it")
+        for suffix in _SQLITE_SIDECARS:
+            if path.name.endswith(suffix) and is_sqlite_file(path.with_name(path.name[:-len(suffix)])):
+                raise OutputIsInput(f"{name} {path} is the {suffix} file of the dataset "
+                                    f"{path.name[:-len(suffix)]}; refusing to overwrite it")
     return path
 
 

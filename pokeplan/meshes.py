@@ -22,6 +22,11 @@ _TEXT_FORMATS = ("obj", "off")
 MAX_MESH_BYTES = 64 << 20
 
 
+def _binary_stl(raw: bytes) -> bool:
+    """A binary STL: an 80-byte header, a triangle count n and exactly 50 bytes per triangle."""
+    return len(raw) >= 84 and len(raw) == 84 + 50 * int.from_bytes(raw[80:84], "little")
+
+
 def read_mesh_vertices(path, scale: float, where: str, error: type[PokeplanError]) -> np.ndarray:
     """The (K, 3) vertices of the mesh at ``path`` times ``scale`` (m), K >= 4, all finite.
 
@@ -41,11 +46,12 @@ def read_mesh_vertices(path, scale: float, where: str, error: type[PokeplanError
         raw = path.read_bytes()
     except OSError as exc:
         raise error(f"{where}: cannot read mesh {path}: {exc.strerror}") from None
-    if fmt in _TEXT_FORMATS:
+    if fmt in _TEXT_FORMATS or (fmt == "stl" and not _binary_stl(raw)) or (fmt == "ply" and b"ascii" in raw[:64]):
         try:
             raw.decode("utf-8")
         except UnicodeDecodeError as exc:
-            raise error(f"{where}: mesh {path} is not a text .{fmt} file (byte {exc.start} is not UTF-8)") from None
+            raise error(f"{where}: mesh {path} is neither a binary nor a UTF-8 text .{fmt} file "
+                        f"(byte {exc.start} is not UTF-8)") from None
     try:
         mesh = trimesh.load(io.BytesIO(raw), file_type=fmt, force="mesh")
         verts = np.asarray(mesh.vertices, dtype=float) * float(scale)

@@ -122,15 +122,26 @@ class ModelConfig:
         hidden = tuple(integer(h, "hidden width", 1, MAX_WIDTH) for h in hidden)
         if self.activation not in ACTIVATIONS:
             raise InvalidArgument(f"activation must be one of {', '.join(ACTIVATIONS)}, got {self.activation!r:.30}")
+        number(self.eta, "eta", 0.0)
+        number(self.learning_rate, "learning_rate", 0.0, low_open=True)
+        number(self.weight_decay, "weight_decay", 0.0)
+        for key in ("batch_size", "max_epochs", "patience"):
+            integer(getattr(self, key), key, 1)
+        for key in ("eta", "learning_rate", "weight_decay"):
+            object.__setattr__(self, key, float(getattr(self, key)))
+        object.__setattr__(self, "hidden", hidden)
+
+    def check_trainable(self) -> "ModelConfig":
+        """Raise InvalidArgument for settings no training should run with (a learning rate above 1,
+        a batch above 65536, more than 100,000 epochs, eta above 100). A model file is loaded
+        whatever its training settings were; :func:`fit` and :func:`search` call this."""
         number(self.eta, "eta", 0.0, 100.0)
         number(self.learning_rate, "learning_rate", 0.0, 1.0, low_open=True)
         number(self.weight_decay, "weight_decay", 0.0, 1.0)
         integer(self.batch_size, "batch_size", 1, 1 << 16)
         integer(self.max_epochs, "max_epochs", 1, 100_000)
         integer(self.patience, "patience", 1, 100_000)
-        for key in ("eta", "learning_rate", "weight_decay"):
-            object.__setattr__(self, key, float(getattr(self, key)))
-        object.__setattr__(self, "hidden", hidden)
+        return self
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -571,6 +582,7 @@ def fit(features, targets, config: ModelConfig | None = None, seed: int = 0, obj
     config = config or ModelConfig()
     if not isinstance(config, ModelConfig):
         raise InvalidArgumentType(f"config must be a ModelConfig, got {type(config).__name__}")
+    config.check_trainable()
     seed = validate_seed(seed)
     features, targets = _as_float_arrays(features, targets)
     check_training_data(features, targets, object_ids)
@@ -671,7 +683,7 @@ def search(features, targets, n_trials: int, seed: int = 0, base: ModelConfig | 
 
     n_trials = integer(n_trials, "n_trials", 1, 10_000)
     seed = validate_seed(seed)
-    base = base or ModelConfig()
+    base = (base or ModelConfig()).check_trainable()
     check_training_data(features, targets, object_ids)
     space = {
         "width": hp.choice("width", [32, 64, 100, 128, 256]),
@@ -688,8 +700,11 @@ def search(features, targets, n_trials: int, seed: int = 0, base: ModelConfig | 
 
     def objective(p):
         cfg = config_of(p)
-        res = fit(features, targets, cfg, seed=seed, object_spec=object_spec, score_test=False)
-        t = Trial(len(trials_out), cfg, float(res.best_val_loss), res.best_epoch, res.seconds)
+        try:
+            res = fit(features, targets, cfg, seed=seed, object_spec=object_spec, score_test=False)
+            t = Trial(len(trials_out), cfg, float(res.best_val_loss), res.best_epoch, res.seconds)
+        except ModelError:  # this trial's training diverged: the worst score, and the search goes on
+            t = Trial(len(trials_out), cfg, math.inf, -1, 0.0)
         trials_out.append(t)
         if on_trial is not None:
             on_trial(t)

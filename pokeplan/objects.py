@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import json
 import math
+import numbers
 import re
 from dataclasses import dataclass, field
 from importlib import resources
@@ -38,6 +39,7 @@ import numpy as np
 
 from . import se2
 from .errors import InvalidArgumentType, ObjectSpecError
+from .files import safe_slug
 from .validate import number, parse_toml, read_text
 
 __all__ = [
@@ -62,7 +64,7 @@ NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+-]{0,63}")
 
 
 def _is_finite_number(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+    return isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v)
 
 
 class Contour:
@@ -290,32 +292,43 @@ class ObjectSpec:
     source: str = ""
 
     def __post_init__(self):
-        if not isinstance(self.name, str) or not NAME_RE.fullmatch(self.name):
-            raise ObjectSpecError(f"object name {self.name!r:.70} is not a safe name: use 1-64 letters, digits "
-                                  "and _ . + - (starting with a letter or digit)")
+        # names of specs read back from datasets and models predate the TOML rule (NAME_RE): any
+        # printable name is kept; a name becomes a file name only through pokeplan.files.safe_slug
+        if not isinstance(self.name, str) or not 0 < len(self.name) <= 200 or not self.name.isprintable():
+            raise ObjectSpecError(f"object name must be 1-200 printable characters, got {self.name!r:.70}")
         if not isinstance(self.contour, Contour):
             raise InvalidArgumentType(f"contour must be a Contour, got {type(self.contour).__name__}")
         for key, value in (("height", self.height), ("mass", self.mass), ("friction", self.friction)):
             if not _is_finite_number(value):
                 raise ObjectSpecError(f"object {self.name!r}: {key} must be a finite number, got {value!r:.40}")
-        if not (0 < self.height <= MAX_OBJECT_HEIGHT and 0 < self.mass <= MAX_OBJECT_MASS
-                and 0 <= self.friction <= MAX_FRICTION):
+        if not (self.height > 0 and self.mass > 0 and self.friction >= 0):
             raise ObjectSpecError(
-                f"object {self.name!r}: needs 0 < height <= {MAX_OBJECT_HEIGHT:g} m, 0 < mass <= "
-                f"{MAX_OBJECT_MASS:g} kg and 0 <= friction <= {MAX_FRICTION:g} (got {self.height:g} m, "
-                f"{self.mass:g} kg, {self.friction:g})"
+                f"object {self.name!r}: height and mass must be positive and friction non-negative"
             )
-        if not MIN_OBJECT_RADIUS <= self.contour.radius <= MAX_OBJECT_RADIUS:
-            raise ObjectSpecError(
-                f"object {self.name!r}: its footprint reaches {self.contour.radius:g} m from its centre; a "
-                f"pushable object is {MIN_OBJECT_RADIUS * 1000:g} mm to {MAX_OBJECT_RADIUS:g} m (sizes are in meters)"
-            )
-        if (len(self.com_offset) != 2 or not all(_is_finite_number(float(c)) for c in self.com_offset)):
-            raise ObjectSpecError(f"object {self.name!r}: com_offset must be two finite numbers (m)")
+        com = self.com_offset
+        if not (isinstance(com, (tuple, list)) and len(com) == 2 and all(_is_finite_number(c) for c in com)):
+            raise ObjectSpecError(f"object {self.name!r}: com_offset must be two finite numbers (m), got {com!r:.40}")
         if not self.contour.contains(np.array([self.com_offset]))[0]:
             raise ObjectSpecError(
                 f"object {self.name!r}: com_offset {list(self.com_offset)} lies outside the contour"
             )
+
+    def check_plausible(self) -> "ObjectSpec":
+        """Raise ObjectSpecError unless this is a pushable object on a table: 3 mm to 1 m from the
+        centre to the farthest contour point, at most 1 m tall and 100 kg, friction at most 5.
+        New specs (object files) must pass; specs read back from datasets and models are not held to it."""
+        if not (self.height <= MAX_OBJECT_HEIGHT and self.mass <= MAX_OBJECT_MASS and self.friction <= MAX_FRICTION):
+            raise ObjectSpecError(
+                f"object {self.name!r}: needs height <= {MAX_OBJECT_HEIGHT:g} m, mass <= {MAX_OBJECT_MASS:g} kg and "
+                f"friction <= {MAX_FRICTION:g} (got {self.height:g} m, {self.mass:g} kg, {self.friction:g})"
+            )
+        if not MIN_OBJECT_RADIUS <= self.contour.radius <= MAX_OBJECT_RADIUS:
+            raise ObjectSpecError(
+                f"object {self.name!r}: its footprint reaches {self.contour.radius:g} m from its centre; a "
+                f"pushable object reaches {MIN_OBJECT_RADIUS * 1000:g} mm to {MAX_OBJECT_RADIUS:g} m from its centre "
+                "to its farthest point (sizes are in meters)"
+            )
+        return self
 
     # --- push representation -------------------------------------------------
     def features(self, controls):
@@ -478,7 +491,7 @@ def _spec_from_data(data: dict, where: str, base: Path | None) -> ObjectSpec:
     unknown = set(data) - _COMMON_KEYS - _SHAPE_KEYS[shape]
     if unknown:
         raise ObjectSpecError(f"{where}: unknown field(s) {', '.join(sorted(unknown))} for a {shape}")
-    name = data.get("name") or (Path(where).stem if base is not None else where.split(":")[-1])
+    name = data.get("name") or safe_slug(Path(where).stem if base is not None else where.split(":")[-1])
     if not isinstance(name, str) or not NAME_RE.fullmatch(name):
         raise ObjectSpecError(f"{where}: 'name' must be 1-64 letters, digits and _ . + - starting with a letter or "
                               f"digit (it names files), got {name!r:.60}")
@@ -539,7 +552,7 @@ def _spec_from_data(data: dict, where: str, base: Path | None) -> ObjectSpec:
         com_offset=(com[0], com[1]),
         mesh_vertices=mesh_vertices,
         source=where,
-    )
+    ).check_plausible()
 
 
 def _centroid(contour: Contour) -> np.ndarray:

@@ -324,7 +324,9 @@ def _make_kayser_class(ob, oc):
                 ds = np.abs(cand[:, 0] - s_in)
                 score = score + o.contact_weight * np.minimum(ds, 1.0 - ds) * pr.perimeter
             # cheap filter first (end poses), then full push checks for the best few
-            ok = pr.checker.poses_valid(nxt)
+            ok = pr.checker.poses_valid(nxt, stop=self.ptc)
+            if ok is None:  # the time limit passed during the check
+                return -1
             order = [i for i in np.argsort(score, kind="stable") if ok[i]][:o.max_push_checks]
             if not order:
                 return -1

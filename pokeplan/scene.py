@@ -230,6 +230,9 @@ def load_scene(path=None) -> Scene:
 
 
 def scene_from_toml(text: str, where: str = "<scene>", base: Path | None = None) -> Scene:
+    """A Scene from TOML text; ``where`` names it in errors, ``base`` resolves mesh paths."""
+    if not isinstance(text, str):
+        raise InvalidArgumentType(f"text must be the TOML text (str), got {type(text).__name__}")
     data = parse_toml(text, where, SceneError)
 
     def fail(index, key, msg):
@@ -264,9 +267,7 @@ def scene_from_toml(text: str, where: str = "<scene>", base: Path | None = None)
         if not isinstance(ob, dict):
             raise SceneError(f"{where}: obstacle {i + 1} must be a table ([[obstacles]]), got {type(ob).__name__}")
         kind = ob.get("type")
-        if not isinstance(kind, str):
-            kind = repr(kind)
-        if kind not in _FIELDS:
+        if not isinstance(kind, str) or kind not in _FIELDS:
             fail(i, "type", f"must be one of box, cylinder, polygon, mesh (got {kind!r})")
         need, opt = _FIELDS[kind]
         for key in sorted(need - set(ob)):

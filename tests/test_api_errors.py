@@ -91,3 +91,48 @@ def test_a_failed_save_leaves_no_file(model, tmp_path):
     finally:
         (tmp_path / "ro").chmod(0o700)
     assert not (tmp_path / "missing").exists() and list((tmp_path / "ro").iterdir()) == []
+
+
+def test_data_written_before_the_new_rules_still_reads(tmp_path):
+    """Names and training settings that the new checks refuse for new input stay readable in old files."""
+    import json as _json
+
+    from safetensors.numpy import load_file, save_file
+
+    from pokeplan.model import ForwardModel, default_models_dir
+    from pokeplan.objects import ObjectSpec
+
+    spec = load_object("box_uniform").to_dict()
+    spec["name"] = "my box (old)"
+    assert ObjectSpec.from_dict(spec).name == "my box (old)"
+    src = default_models_dir() / "box_uniform.safetensors"
+    from safetensors import safe_open
+
+    with safe_open(str(src), "np") as f:
+        meta = _json.loads(f.metadata()["pokeplan_model"])
+    meta["config"]["batch_size"] = 100_000
+    meta["object"] = spec
+    save_file(load_file(str(src)), str(tmp_path / "old.safetensors"), metadata={"pokeplan_model": _json.dumps(meta)})
+    model = ForwardModel.load(tmp_path / "old.safetensors")
+    assert model.config.batch_size == 100_000 and model.object_name == "my box (old)"
+    with pytest.raises(InvalidArgument, match="batch_size must be at most 65536"):
+        model.config.check_trainable()
+    toml = tmp_path / "my box.toml"
+    toml.write_text('shape = "box"\nsize = [0.1, 0.06, 0.04]\nmass = 0.4\nfriction = 0.4\n')
+    assert load_object(toml).name == "my_box"  # a name from the file's stem is made a safe slug
+
+
+def test_explore_and_dataset_take_names_and_refuse_non_paths(tmp_path):
+    from pokeplan.dataset import Dataset
+    from pokeplan.explore import explore
+
+    summary = explore("box_uniform", 3, tmp_path / "d.sqlite", workers=1)  # a built-in name for the spec
+    assert summary.written == 3
+    for call, match in ((lambda: explore(load_object("box_uniform"), 3, None), "out must be a dataset path"),
+                        (lambda: explore(load_object("box_uniform"), 3, tmp_path / "e.sqlite", progress=3),
+                         "progress must be a callable"),
+                        (lambda: Dataset.open(3), "path must be a dataset file path"),
+                        (lambda: Dataset.create(tmp_path / "f.sqlite", 3), "an object must be an ObjectSpec")):
+        with pytest.raises(InvalidArgumentType, match=match):
+            call()
+    assert sorted(p.name for p in tmp_path.iterdir() if p.suffix == ".sqlite") == ["d.sqlite"]

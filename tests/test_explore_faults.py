@@ -97,7 +97,7 @@ def test_a_killed_worker_stops_the_run_and_says_so(tmp_path):
 
 def test_cli_exits_3_when_a_worker_is_killed(tmp_path):
     path = tmp_path / "d.sqlite"
-    proc = subprocess.Popen(_cli("explore", "--samples", 300, "--workers", 2, "--out", path),
+    proc = subprocess.Popen(_cli("explore", "--samples", 100_000, "--workers", 2, "--out", path),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         assert _wait_for_samples(path, 10) >= 10
@@ -115,7 +115,7 @@ def test_cli_exits_3_when_a_worker_is_killed(tmp_path):
     assert out.startswith("worker_lost: ")
     with Dataset.open(path) as ds:
         n = len(ds)
-    assert n < 300 and _runs(path)[0][1] == "worker_lost"
+    assert n < 100_000 and _runs(path)[0][1] == "worker_lost"
 
 
 # --- (c) a writer killed by SIGKILL or stopped by SIGTERM -------------------------------------------

@@ -98,3 +98,18 @@ def test_check_output_names_the_argument(tmp_path):
     f.write_text("")
     with pytest.raises(OutputIsInput, match="^csv_path "):
         check_output(f, [f], "csv_path")
+
+
+def test_a_datasets_journal_files_are_never_outputs(tmp_path):
+    """A killed writer's last samples live in FILE-wal: writing over it would lose them."""
+    import sqlite3
+
+    db = tmp_path / "k.sqlite"
+    con = sqlite3.connect(db)
+    con.execute("PRAGMA journal_mode=WAL")
+    con.execute("CREATE TABLE t (x)")
+    con.commit()
+    con.close()
+    for suffix in ("-wal", "-shm", "-journal"):
+        with pytest.raises(OutputIsInput, match=f"is the {suffix} file of the dataset k.sqlite"):
+            check_output(tmp_path / f"k.sqlite{suffix}", [], "csv_path")

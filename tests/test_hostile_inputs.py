@@ -111,6 +111,12 @@ CASES = [
     ("plan-tolerance-negative", {}, "plan --goal 0.3,0.1,0 --orientation-tolerance -1"),
     ("plan-k-huge", {}, "plan --goal 0.3,0.1,0 --k 100000000 --time-limit 5"),
     ("plan-k-zero", {}, "plan --goal 0.3,0.1,0 --k 0"),
+    ("plan-k-not-a-number", {}, "plan --goal 0.3,0.1,0 --k abc"),
+    ("plan-unknown-option", {}, "plan --goal 0.3,0.1,0 --bogus 1"),
+    ("plan-missing-goal", {}, "plan"),
+    ("unknown-command", {}, "nosuch"),
+    ("unknown-global-option", {}, "--bogus"),
+    ("dataset-info-missing-path", {}, "dataset info"),
     ("plan-iterations-zero", {}, "plan --goal 0.3,0.1,0 --max-iterations 0"),
     ("plan-time-nan", {}, "plan --goal 0.3,0.1,0 --time-limit nan"),
     ("plan-time-inf-no-budget", {}, "plan --goal 0.3,0.1,0 --time-limit inf"),
@@ -145,6 +151,8 @@ CASES = [
     ("fit-out-is-directory", {}, "fit {data} --out {d} --epochs 2"),
     ("export-csv-is-data", {}, "dataset export {data} --csv {data}"),
     ("export-npz-is-data", {}, "dataset export {data} --npz {data}"),
+    ("export-csv-is-the-wal", {}, "dataset export {data} --csv {data}-wal"),
+    ("fit-out-is-the-wal", {}, "fit {data} --out {data}-wal --epochs 2"),
     ("dataset-plot-is-data", {}, "dataset plot {data} --out {data}"),
     ("dataset-plot-contact-nan", {}, "dataset plot {data} --out {d}/p.png --contact nan"),
     ("dataset-plot-contact-past-1", {}, "dataset plot {data} --out {d}/p.png --contact 1.5"),
@@ -251,8 +259,11 @@ CASES = [
 
 
 def _snapshot(folder: Path) -> dict[str, str]:
+    """SHA-256 of every file; SQLite's own empty -wal / -shm index files, which a read-only
+    connection to a WAL database leaves beside it, do not count."""
     return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(folder.rglob("*")) if p.is_file()}
+            for p in sorted(folder.rglob("*")) if p.is_file()
+            and not (p.name.endswith(("-wal", "-shm")) and (p.stat().st_size == 0 or p.name.endswith("-shm")))}
 
 
 def _prepare(case_files, tmp_path: Path, shared_data: Path):

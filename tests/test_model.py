@@ -131,7 +131,7 @@ def test_bad_training_data():
     with pytest.raises(InvalidArgument, match="hidden width must be at least 1"):
         ModelConfig(hidden=(0,))
     with pytest.raises(InvalidArgument, match="learning_rate"):
-        ModelConfig(learning_rate=1e12)
+        ModelConfig(learning_rate=1e12).check_trainable()
 
 
 def test_bad_model_files(small_fit, tmp_path):

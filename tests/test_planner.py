@@ -278,6 +278,13 @@ def test_the_time_limit_holds_with_the_largest_k(model):
     plan = planner.plan((0.0, 0.0, 0.0), (0.3, 0.0, 0.0), time_limit=0.3, seed=1)
     assert plan.status in ("approximate", "failed")  # 0.3 s is far too short for the U-trap at this k
     assert plan.planning_time_s < 0.3 + 1.0
+    # many obstacles: the broad phase over k x (obstacle edges) works in blocks and checks the limit
+    rng = np.random.default_rng(0)
+    centres = rng.uniform((-0.45, -0.35), (0.45, 0.35), (900, 2))
+    centres = centres[(np.abs(centres) > 0.12).any(axis=1) & (np.hypot(*(centres - (0.3, 0.1)).T) > 0.12)]
+    crowd = Scene(obstacles=[Obstacle.cylinder(c, 0.004) for c in centres])
+    plan = Planner(model, crowd, k=MAX_K).plan((0.0, 0.0, 0.0), (0.3, 0.1, 0.0), time_limit=0.3, seed=1)
+    assert plan.planning_time_s < 0.3 + 1.0
     with pytest.raises(InvalidArgument, match="k must be at most 4096"):
         Planner(model, k=MAX_K + 1)
     with pytest.raises(InvalidArgument, match="max_push_checks must be at most 256"):

@@ -120,13 +120,39 @@ def collect(sequences: int, out, seed: int = 0, steps: int = 10, scale: float = 
     return data
 
 
+MAX_SEQUENCE_FILE_BYTES = 4 << 30
+
+
 def _load_data(path) -> dict:
+    """A sequence file from :func:`collect`, checked: the four arrays with consistent shapes
+    (S sequences, V <= 64 contour vertices, T pushes), finite poses and actions, and a JSON
+    object of metadata with a positive ``scale``. Anything else is a PokeplanError."""
+    if not isinstance(path, (str, Path)):
+        raise InvalidArgumentType(f"data must be a path to a sequence file, got {type(path).__name__}")
     try:
-        z = np.load(path, allow_pickle=False)
-        d = {k: z[k] for k in ("contours", "coms", "poses", "actions")}
-        d["meta"] = json.loads(str(z["meta"]))
-    except (OSError, KeyError, ValueError) as exc:
-        raise PokeplanError(f"{path} is not a Push-Net sequence file ({exc})") from None
+        if Path(path).stat().st_size > MAX_SEQUENCE_FILE_BYTES:
+            raise PokeplanError(f"{path} is larger than {MAX_SEQUENCE_FILE_BYTES >> 30} GB; not a sequence file")
+        with np.load(path, allow_pickle=False) as z:
+            d = {k: np.asarray(z[k], dtype=float) for k in ("contours", "coms", "poses", "actions")}
+            d["meta"] = json.loads(str(z["meta"]))
+    except PokeplanError:
+        raise
+    except (OSError, KeyError, ValueError, TypeError, EOFError, RecursionError) as exc:
+        raise PokeplanError(f"{path} is not a Push-Net sequence file ({type(exc).__name__}: {str(exc)[:80]})") from None
+    c, m, p, a = d["contours"], d["coms"], d["poses"], d["actions"]
+    ok = (c.ndim == 3 and c.shape[1] <= 64 and c.shape[2] == 2 and m.shape == (len(c), 2)
+          and p.ndim == 3 and p.shape[0] == len(c) and p.shape[1] >= 2 and p.shape[2] == 3
+          and a.shape == (len(c), p.shape[1] - 1, 4))
+    if not ok:
+        raise PokeplanError(f"{path} is not a Push-Net sequence file: arrays of shapes contours {c.shape}, "
+                            f"coms {m.shape}, poses {p.shape}, actions {a.shape} do not fit together")
+    if not (np.all(np.isfinite(p)) and np.all(np.isfinite(a)) and np.all(np.isfinite(m))):
+        raise PokeplanError(f"{path}: poses, actions or centres of mass hold NaN or infinite values")
+    meta = d["meta"]
+    scale = meta.get("scale", 0.003) if isinstance(meta, dict) else None
+    if not isinstance(meta, dict) or isinstance(scale, bool) or not isinstance(scale, (int, float)) \
+            or not 0 < scale < 1:
+        raise PokeplanError(f"{path}: its metadata must be a JSON object with a positive 'scale' (m per pixel)")
     return d
 
 
