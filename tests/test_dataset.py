@@ -15,20 +15,7 @@ from pokeplan.dataset import Dataset
 from pokeplan.errors import DatasetError
 from pokeplan.explore import explore
 from pokeplan.objects import load_object
-
-
-def _wait_for_samples(path, n, timeout=60.0) -> int:
-    """Poll a dataset that another process is writing until it holds ``n`` samples (or time runs out)."""
-    deadline, count = time.time() + timeout, 0
-    while time.time() < deadline and count < n:
-        time.sleep(0.2)
-        if path.exists():
-            try:
-                with Dataset.open(path) as ds:
-                    count = len(ds)
-            except DatasetError:
-                count = 0  # the schema is being created
-    return count
+from helpers import wait_for_samples as _wait_for_samples
 
 
 def test_killed_writer_loses_at_most_the_push_in_flight(tmp_path):

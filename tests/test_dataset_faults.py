@@ -23,18 +23,11 @@ from pokeplan.dataset import Dataset
 from pokeplan.errors import DatasetError
 from pokeplan.explore import explore
 from pokeplan.objects import load_object
+from helpers import one_line_error as _one_line_error
 
 
 def _sha(path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
-def _one_line_error(res, code=2):
-    assert res.exit_code == code, res.output
-    assert "Traceback" not in res.output
-    lines = [ln for ln in res.output.splitlines() if ln.strip()]
-    assert len(lines) == 1 and lines[0].startswith("pokeplan: error:"), res.output
-    return lines[0]
 
 
 @pytest.fixture(scope="module")

@@ -20,23 +20,12 @@ from pokeplan.dataset import Dataset
 from pokeplan.errors import DatasetError, ExplorationStopped, PokeplanError
 from pokeplan.explore import ExploreConfig, SafeZone, explore
 from pokeplan.objects import PushBounds, load_object
+from helpers import one_line_error as _one_line_error
+from helpers import wait_for_samples as _wait_for_samples
 
 
 def _cli(*args):
     return [sys.executable, "-m", "pokeplan.cli", *map(str, args)]
-
-
-def _wait_for_samples(path, n, timeout=60.0) -> int:
-    deadline, count = time.time() + timeout, 0
-    while time.time() < deadline and count < n:
-        time.sleep(0.1)
-        if path.exists():
-            try:
-                with Dataset.open(path) as ds:
-                    count = len(ds)
-            except DatasetError:
-                count = 0
-    return count
 
 
 def _workers_of(pid):
@@ -58,14 +47,6 @@ def _runs(path):
         return conn.execute("SELECT id, status, requested FROM runs ORDER BY id").fetchall()
     finally:
         conn.close()
-
-
-def _one_line_error(res, code=2):
-    assert res.exit_code == code, res.output
-    assert "Traceback" not in res.output
-    lines = [ln for ln in res.output.splitlines() if ln.strip()]
-    assert len(lines) == 1 and lines[0].startswith("pokeplan: error:"), res.output
-    return lines[0]
 
 
 # --- (a) a worker killed with kill -9 ------------------------------------------------------------
