@@ -21,7 +21,7 @@ import numpy as np
 
 from pokeplan.explore import ExploreConfig, explore, explore_worker
 from pokeplan.objects import load_object
-from pokeplan.world import WorldConfig
+from pokeplan.worlds import WorldConfig
 from _results import RESULTS, save  # noqa: E402 (experiments/ is the script's folder)
 
 

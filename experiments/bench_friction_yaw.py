@@ -22,7 +22,7 @@ import numpy as np
 
 from pokeplan import se2
 from pokeplan.objects import PushBounds, load_object
-from pokeplan.world import PushWorld, WorldConfig
+from pokeplan.worlds import PushWorld, WorldConfig
 from _results import RESULTS, save  # noqa: E402 (experiments/ is the script's folder)
 
 

@@ -113,8 +113,10 @@ def simulate_run(goal, start=(0.0, 0.0, 0.0), object_name: str | None = None, mo
                  plan_tolerance: tuple[float, float] | None = None,
                  options: ExecutionOptions | None = None, gui: bool = False,
                  on_frame: Callable[[np.ndarray], None] | None = None, planner_options: dict | None = None,
-                 pushnet=None) -> RunRecord:
-    """One closed-loop run in PyBullet.
+                 pushnet=None, world=None) -> RunRecord:
+    """One closed-loop run in a world made by the factory ``world`` (default: PyBullet; see
+    :mod:`pokeplan.worlds`). The object is reset to ``start``; a world that cannot reset (a
+    robot) starts where the object is.
 
     Args:
         goal, start: world poses (3,). object_name: the simulated object (default: the model's).
@@ -122,14 +124,15 @@ def simulate_run(goal, start=(0.0, 0.0, 0.0), object_name: str | None = None, mo
         policy: "kayser" (plan, follow, replan on deviation), "grp", "pushnet" (the Push-Net greedy
             policy) or "kayser_pushnet" (the Kayser planner with Push-Net ranking its candidates).
         task: for GRP and Push-Net, which dimensions they work on. on_frame: receives an RGB frame
-            after each push. pushnet: a Push-Net file or loaded network for the Push-Net policies.
+            after each push (worlds with ``render()`` only). pushnet: a Push-Net file or loaded
+            network for the Push-Net policies.
     Raises PokeplanError for a start pose in collision or an object the model's footprint does not fit.
     """
     from .collision import CollisionChecker
     from .model import load_model
     from .planner import Planner
     from .policies import GreedyReactivePolicy, run_policy
-    from .world import PushWorld
+    from .worlds import ResetUnavailable, check_world, load_factory
 
     if policy not in POLICIES:
         raise InvalidArgument(f"policy must be one of {', '.join(POLICIES)}, got {policy!r:.30}")
@@ -158,15 +161,22 @@ def simulate_run(goal, start=(0.0, 0.0, 0.0), object_name: str | None = None, mo
         raise PokeplanError(f"the start pose {tuple(round(float(v), 3) for v in start)} is invalid in the "
                             f"simulated world: {why}")
     pt = plan_tolerance or (0.02, 0.1)
-    with PushWorld(spec, gui=gui, start_pose=start) as world:
-        world.add_scene(scene)
+    factory = load_factory(world)
+    w = check_world(factory(spec, scene, seed, gui))
+    try:
+        try:
+            w.reset(start)
+        except ResetUnavailable:
+            pass  # a robot: the run starts where the object is
+        if on_frame is not None and not callable(getattr(w, "render", None)):
+            raise InvalidArgument("recording frames needs a world with render() (the PyBullet world has one)")
 
-        def record_frame(w, i):
-            on_frame(w.render())
+        def record_frame(world_, i):
+            on_frame(world_.render())
 
-        sim = SimulatedWorld(world, record_frame if on_frame is not None else None)
+        sim = SimulatedWorld(w, record_frame if on_frame is not None else None)
         if on_frame is not None:
-            on_frame(world.render())
+            on_frame(w.render())
         if policy in ("kayser", "kayser_pushnet"):
             extra = dict(planner_options or {})
             if policy == "kayser_pushnet":
@@ -191,6 +201,8 @@ def simulate_run(goal, start=(0.0, 0.0, 0.0), object_name: str | None = None, mo
         else:
             reactive = GreedyReactivePolicy(spec, task, position_tolerance=min(tol[0], 0.05))
         return run_policy(reactive, sim.observe, sim.execute, goal, success, options.max_pushes, seed)
+    finally:
+        w.close()
 
 
 # --- the protocol -------------------------------------------------------------------------------------
@@ -269,7 +281,7 @@ def check_bench_object(obj: str) -> None:
 
 def run_trial(args) -> dict:
     """Run one (trial, policy) pair; returns a JSON-able row."""
-    trial, policy, max_pushes, pushnet = args
+    trial, policy, max_pushes, pushnet, world = args
     if "pushnet" in policy:
         import torch
 
@@ -286,7 +298,7 @@ def run_trial(args) -> dict:
         rec = simulate_run(trial.goal, trial.start, obj, model, scene, policy, task, seed=trial.index,
                            success_tolerance=_success_tolerance(task, tol),
                            plan_tolerance=_planner_tolerance(task, tol),
-                           options=ExecutionOptions(max_pushes=max_pushes), pushnet=pushnet)
+                           options=ExecutionOptions(max_pushes=max_pushes), pushnet=pushnet, world=world)
         row = {"success": rec.success, "reason": rec.reason, "pushes": rec.num_pushes, "replans": rec.num_replans,
                "time_s": rec.time_s, "final_pose": rec.final_pose.tolist()}
     except PokeplanError as exc:
@@ -334,12 +346,20 @@ def read_rows(path) -> list[dict]:
 
 
 def run_bench(trials, policies, out: Path | None = None, workers: int = 2, max_pushes: int = 25,
-              progress: Callable[[dict], None] | None = None, pushnet=None) -> list[dict]:
+              progress: Callable[[dict], None] | None = None, pushnet=None, world=None) -> list[dict]:
     """Run every (trial, policy), in parallel, appending rows to ``out`` (JSON lines).
 
-    An existing ``out`` is resumed: rows already there are not run again.
+    An existing ``out`` is resumed: rows already there are not run again. ``world``: the
+    world factory (None: PyBullet; give ``"module:function"`` or ``"file.py:function"`` for
+    several workers, since each worker process resolves it); a single-instance world (a
+    robot) runs with one worker.
     """
     policies, workers, max_pushes = check_run_args(policies, workers, max_pushes, pushnet)
+    if world is not None:
+        from .worlds import load_factory
+
+        if getattr(load_factory(world), "single_instance", False) and workers > 1:
+            raise InvalidArgument(f"workers must be 1 for a single-instance world (one robot), got {workers}")
     if out is not None:
         from .files import check_output
 
@@ -348,7 +368,7 @@ def run_bench(trials, policies, out: Path | None = None, workers: int = 2, max_p
     if out is not None and Path(out).exists():
         for r in read_rows(out):
             done[(r["key"], r["policy"])] = r
-    jobs = [(t, p, max_pushes, None if pushnet is None else str(pushnet))
+    jobs = [(t, p, max_pushes, None if pushnet is None else str(pushnet), world)
             for t in trials for p in policies if (t.key, p) not in done]
     rows = [done[(t.key, p)] for t in trials for p in policies if (t.key, p) in done]
     try:

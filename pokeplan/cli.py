@@ -122,19 +122,21 @@ def scenes_cmd(name):
 @click.option("--d-max", default=0.08, show_default=True, type=float, help="Longest push (m).")
 @click.option("--safe-radius", default=0.12, show_default=True, type=float, help="Safe zone radius (m).")
 @click.option("--emergency-radius", default=0.25, show_default=True, type=float, help="Stop radius (m).")
+@click.option("--world", default=None, metavar="MODULE:FUNCTION",
+              help="World factory (MODULE:FUNCTION or FILE.py:FUNCTION) [default: PyBullet].")
 @click.option("--friction-model", type=click.Choice(["cone", "pyramid"]), default="cone", show_default=True,
               help="Bullet's friction model: cone is nearly isotropic, pyramid depends on world yaw.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 def explore(object_name, samples, add, out, seed, workers, gui, plot, beta_max, d_min, d_max, safe_radius,
-            emergency_radius, friction_model, as_json):
-    """Self-explore pushes in PyBullet and record them in a dataset."""
+            emergency_radius, world, friction_model, as_json):
+    """Self-explore pushes (in PyBullet, or any --world) and record them in a dataset."""
     from tqdm import tqdm
 
     from .explore import MAX_SAMPLES, ExploreConfig, SafeZone
     from .explore import explore as run_exploration
     from .files import check_output, safe_slug
     from .objects import PushBounds, load_object
-    from .world import WorldConfig
+    from .worlds import WorldConfig
 
     if samples is not None and add is not None:
         raise PokeplanError("give --samples (the total to reach) or --add (samples to add), not both")
@@ -167,7 +169,7 @@ def explore(object_name, samples, add, out, seed, workers, gui, plot, beta_max, 
 
     try:
         summary = run_exploration(spec, samples, out, seed=seed, workers=workers, config=config, gui=gui,
-                                  progress=progress, add=add is not None)
+                                  progress=progress, add=add is not None, world=world)
     except ExplorationStopped as exc:
         bar.close()
         _print_explore_summary(exc.summary, as_json)
@@ -536,10 +538,12 @@ def plan(goal, start, model_name, scene, planner_name, time_limit, max_iteration
 @click.option("--plot", type=click.Path(dir_okay=False), default=None, help="Executed over planned (PNG).")
 @click.option("--gui", is_flag=True, help="Show PyBullet's window.")
 @click.option("--record", type=click.Path(dir_okay=False), default=None, help="Save a GIF from PyBullet's camera.")
+@click.option("--world", default=None, metavar="MODULE:FUNCTION",
+              help="World factory (MODULE:FUNCTION or FILE.py:FUNCTION) [default: PyBullet].")
 def run_cmd(goal, start, object_name, model_name, scene, policy, scorer, pushnet_path, seed, max_pushes,
             position_threshold, orientation_threshold, position_tolerance, orientation_tolerance, plan_time_limit,
-            as_json, plot, gui, record):
-    """Push the simulated object to --goal in closed loop (plan, follow, replan on deviation)."""
+            as_json, plot, gui, record, world):
+    """Push the object to --goal in closed loop (plan, follow, replan on deviation), in PyBullet or any --world."""
     from .bench import policy_name, simulate_run, simulated_object
     from .execute import ExecutionOptions
     from .files import check_output
@@ -559,7 +563,7 @@ def run_cmd(goal, start, object_name, model_name, scene, policy, scorer, pushnet
             check_output(path, inputs, opt)
     rec = simulate_run(goal_pose, start_pose, object_name, model_name, sc, policy, "both", seed,
                        plan_tolerance=(position_tolerance, orientation_tolerance), options=options, gui=gui,
-                       on_frame=frames.append if frames is not None else None, pushnet=pushnet_path)
+                       on_frame=frames.append if frames is not None else None, pushnet=pushnet_path, world=world)
     if record:
         from .plots import save_gif
 
@@ -599,10 +603,12 @@ def run_cmd(goal, start, object_name, model_name, scene, policy, scorer, pushnet
 @click.option("--out", type=click.Path(file_okay=False), default="results", show_default=True,
               help="Directory for rows.jsonl (resumable) and tables.md.")
 @click.option("--quick", is_flag=True, help="A smoke-test size: 2 trials, two objects.")
+@click.option("--world", default=None, metavar="MODULE:FUNCTION",
+              help="World factory (MODULE:FUNCTION or FILE.py:FUNCTION) [default: PyBullet].")
 @click.option("--json", "as_json", is_flag=True, help="Print all rows as JSON.")
 def bench(tasks, objects, policies, pushnet_path, n_trials, scenes, scene_objects, tight, seed, workers, out, quick,
-          as_json):
-    """Push-Net's protocol (Tables I-III) for the Kayser planner and GRP, in PyBullet."""
+          world, as_json):
+    """Push-Net's protocol (Tables I-III) for the Kayser planner and GRP, in PyBullet or any --world."""
     from tqdm import tqdm
 
     from . import bench as bm
@@ -630,7 +636,7 @@ def bench(tasks, objects, policies, pushnet_path, n_trials, scenes, scene_object
     bar = tqdm(total=len(trial_list) * len(policy_list), desc="bench", unit="run", file=sys.stderr, delay=0.5,
                disable=as_json or None)
     rows = bm.run_bench(trial_list, policy_list, out_dir / "rows.jsonl", workers=workers,
-                        progress=lambda r: bar.update(1), pushnet=pushnet_path)
+                        progress=lambda r: bar.update(1), pushnet=pushnet_path, world=world)
     bar.close()
     text = bm.tables(rows)
     atomic_write(out_dir / "tables.md", lambda fh: fh.write(text), text=True, what="tables")

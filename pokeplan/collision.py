@@ -60,7 +60,7 @@ class CollisionChecker:
     Args:
         scene: workspace and obstacles.
         spec: the object (its contour is the footprint).
-        pusher_radius, clearance: as in :class:`pokeplan.world.WorldConfig` (m).
+        pusher_radius, clearance: as in :class:`pokeplan.worlds.WorldConfig` (m).
         step_translation, step_rotation: interpolation resolution for pushes.
 
     The FCL objects are built once here; checks only move them.

@@ -34,17 +34,13 @@ from .objects import ObjectSpec, Push
 from .planner import GoalRegion, Plan, Planner
 from . import validate
 from .validate import integer, number
+from .worlds import ObjectLost, check_world
 
 __all__ = ["ExecutionOptions", "Step", "RunRecord", "Executor", "ObjectLost", "SimulatedWorld", "REASONS"]
 
 REASONS = ("goal_reached", "budget", "plan_failed", "object_lost")
 MAX_PUSHES = 10_000  # a push budget per run
 
-
-class ObjectLost(PokeplanError):
-    """The object tipped over or left the table during execution."""
-
-    exit_code = 4
 
 
 @dataclass(frozen=True)
@@ -242,14 +238,17 @@ class Executor:
 
 
 class SimulatedWorld:
-    """The PyBullet world as observe/execute callables for :class:`Executor`.
+    """Any :class:`pokeplan.worlds.World` as observe/execute callables for :class:`Executor`,
+    with a hook after every push.
 
     ``after_push`` (optional) is called after every push with (world, push index):
-    it may record a frame, or move the object to test replanning.
+    it may record a frame, or move the object to test replanning. ``results``
+    keeps what the world's ``execute`` returned (PyBullet: a PushResult; the
+    protocol asks for nothing).
     """
 
     def __init__(self, world, after_push: Callable | None = None):
-        self.world = world
+        self.world = check_world(world, "world")
         self.after_push = after_push
         self.results = []
 
@@ -257,10 +256,6 @@ class SimulatedWorld:
         return self.world.observe()
 
     def execute(self, push: Push):
-        res = self.world.execute(push)
-        self.results.append(res)
-        if res.tipped or res.off_table:
-            raise ObjectLost(f"the object {'tipped over' if res.tipped else 'left the table'} "
-                             f"at ({res.pose_after[0]:+.3f}, {res.pose_after[1]:+.3f})")
+        self.results.append(self.world.execute(push))  # raises ObjectLost when the object is gone
         if self.after_push is not None:
             self.after_push(self.world, len(self.results) - 1)

@@ -39,7 +39,8 @@ from . import validate
 from .dataset import Dataset, Sample
 from .errors import DatasetError, ExplorationStopped, InvalidArgument, InvalidArgumentType, PokeplanError
 from .objects import ObjectSpec, PushBounds
-from .world import PushWorld, WorldConfig
+from . import se2
+from .worlds import ObjectLost, ResetUnavailable, WorldConfig, check_world, load_factory
 
 __all__ = ["SafeZone", "ExploreConfig", "ExploreSummary", "sample_push", "explore_worker", "explore",
            "MAX_SAMPLES", "MAX_WORKERS", "MAX_SEED"]
@@ -130,20 +131,47 @@ class WorkerEvent:
     message: str = ""
 
 
-def explore_worker(spec: ObjectSpec, n: int, seed_seq: np.random.SeedSequence, worker: int,
-                   config: ExploreConfig, gui: bool = False) -> Iterator[WorkerEvent]:
-    """Explore ``n`` valid samples in a fresh world; yields WorkerEvents.
+NO_CONTACT_TRANSLATION = 2e-4  # m: a push that moved the object less than this (and turned it
+NO_CONTACT_ROTATION = 2e-3  # rad: less than this) did not touch it
 
-    Pushes that tip the object, lose the object off the table or never touch
-    it are not recorded ("skipped"); the object is put back flat where it was
-    (or at the centre if it left the table).
+
+def _pybullet_factory(config: ExploreConfig):
+    """The default world factory, with the run's WorldConfig."""
+    from .worlds.pybullet import PushWorld
+
+    def factory(spec, scene=None, seed=0, gui=False):
+        return PushWorld(spec, config.world, gui=gui)
+
+    return factory
+
+
+def explore_worker(spec: ObjectSpec, n: int, seed_seq: np.random.SeedSequence, worker: int,
+                   config: ExploreConfig, gui: bool = False, world=None) -> Iterator[WorkerEvent]:
+    """Explore ``n`` valid samples in a world made by the factory ``world`` (default: PyBullet
+    with ``config.world``); yields WorkerEvents.
+
+    The library needs only the World protocol: the poses come from ``observe()``
+    before and after each push, the displacement is their SE(2) difference in the
+    object frame, and a push that did not move the object (no contact) is not
+    recorded ("skipped"). A push whose object is lost (ObjectLost: tipped, off the
+    table) is skipped and the object put back where it was with ``reset``; a world
+    that cannot reset (a robot) stops the run with a message to put the object
+    back and run the same command again.
     """
     rng = np.random.default_rng(seed_seq)
     seed_int = int(seed_seq.generate_state(1)[0])
     zone = config.zone
     start = (zone.centre[0], zone.centre[1], rng.uniform(-math.pi, math.pi))
-    with PushWorld(spec, config.world, gui=gui, start_pose=start) as world:
-        pose = world.observe()
+    factory = _pybullet_factory(config) if world is None else load_factory(world)
+    w = check_world(factory(spec, None, seed_int, gui))
+    radius = float(getattr(w, "pusher_radius", config.world.pusher_radius))
+    clearance = float(getattr(w, "clearance", config.world.clearance))
+    try:
+        try:
+            w.reset(start)
+        except ResetUnavailable:
+            pass  # a robot: the object starts where it is
+        pose = np.asarray(w.observe(), float)
         seq = 0
         while seq < n:
             if zone.distance(pose) > zone.emergency_radius:
@@ -152,26 +180,37 @@ def explore_worker(spec: ObjectSpec, n: int, seed_seq: np.random.SeedSequence, w
                     f"centre, past the emergency radius {zone.emergency_radius} m"))
                 return
             control, homing = sample_push(rng, spec, pose, config.bounds, zone)
-            res = world.push(control)
-            if not res.ok:
-                if res.off_table:
-                    world.reset_object(start)
-                elif res.tipped:
-                    world.reset_object(res.pose_after)
-                pose = world.observe()
-                yield WorkerEvent("skipped", worker, message=",".join(res.problems()))
+            before = pose
+            try:
+                w.execute(spec.push_at(before, control, radius, clearance))
+            except ObjectLost as exc:
+                try:
+                    w.reset(before)
+                except ResetUnavailable:
+                    yield WorkerEvent("stopped", worker, message=(
+                        f"{exc}; put the object back flat inside the safe zone and run the same command "
+                        "again to resume"))
+                    return
+                pose = np.asarray(w.observe(), float)
+                yield WorkerEvent("skipped", worker, message="lost")
+                continue
+            pose = np.asarray(w.observe(), float)
+            disp = se2.relative(before, pose)
+            if math.hypot(disp[0], disp[1]) < NO_CONTACT_TRANSLATION and abs(disp[2]) < NO_CONTACT_ROTATION:
+                yield WorkerEvent("skipped", worker, message="no_contact")
                 continue
             feats = spec.features(control[None])[0]
             yield WorkerEvent("sample", worker, Sample(
                 worker=worker, seq=seq, seed=seed_int, s=float(control[0]), features=feats,
-                displacement=res.displacement, pose_before=res.pose_before, pose_after=res.pose_after,
+                displacement=disp, pose_before=before, pose_after=pose,
                 homing=homing, timestamp=time.time()))
             seq += 1
-            pose = res.pose_after
+    finally:
+        w.close()
     yield WorkerEvent("done", worker)
 
 
-def _worker_main(spec_dict, n, seed_seq, worker, config, conn):
+def _worker_main(spec_dict, n, seed_seq, worker, config, conn, world=None):
     """Process entry point: send a worker's events down its own pipe ``conn``.
 
     Each worker has a pipe of its own, so a worker killed in the middle of a
@@ -206,7 +245,7 @@ def _worker_main(spec_dict, n, seed_seq, worker, config, conn):
 
     try:
         spec = ObjectSpec.from_dict(spec_dict)
-        for ev in explore_worker(spec, n, seed_seq, worker, config):
+        for ev in explore_worker(spec, n, seed_seq, worker, config, world=world):
             if not send(ev):
                 return
     except KeyboardInterrupt:
@@ -272,8 +311,14 @@ def _split(n: int, workers: int) -> list[int]:
 
 def explore(spec: ObjectSpec, samples: int, out, seed: int = 0, workers: int = 1,
             config: ExploreConfig | None = None, gui: bool = False,
-            progress: Callable[[Sample | None, dict], None] | None = None, add: bool = False) -> ExploreSummary:
+            progress: Callable[[Sample | None, dict], None] | None = None, add: bool = False,
+            world=None) -> ExploreSummary:
     """Explore pushes of ``spec`` until the dataset at ``out`` holds ``samples`` samples.
+
+    ``world`` is the world factory (see :mod:`pokeplan.worlds`): None for PyBullet
+    (with ``config.world``), ``"module:function"``, ``"file.py:function"`` or a
+    top-level function; each worker process calls it for its own world. A factory
+    marked ``single_instance`` (one robot) allows one worker only.
 
     ``samples`` is the total to reach: a new file gets ``samples``; an
     existing file of the same object is resumed with a new run that adds
@@ -316,11 +361,16 @@ def explore(spec: ObjectSpec, samples: int, out, seed: int = 0, workers: int = 1
         raise InvalidArgumentType(f"add must be True or False, got {add!r:.20}")
     if gui and workers > 1:
         raise InvalidArgument("--gui works with one worker only")
+    if world is not None:
+        factory = load_factory(world)
+        if getattr(factory, "single_instance", False) and workers > 1:
+            raise InvalidArgument(f"workers must be 1 for this world ({getattr(factory, '__name__', world)} is "
+                                  f"one physical robot, single_instance = True), got {workers}")
     config = ExploreConfig() if config is None else config
     if not isinstance(config, ExploreConfig):
         raise InvalidArgumentType(f"config must be an ExploreConfig, got {config!r:.60}")
     if gui:
-        from .world import require_display
+        from .worlds import require_display
 
         require_display()
     ds = Dataset.create(out, spec)
@@ -380,11 +430,11 @@ def explore(spec: ObjectSpec, samples: int, out, seed: int = 0, workers: int = 1
         if progress is not None:
             progress(None, counts)
         if workers == 1:
-            for ev in explore_worker(spec, quota[0], seeds[0], 0, config, gui=gui):
+            for ev in explore_worker(spec, quota[0], seeds[0], 0, config, gui=gui, world=world):
                 if not handle(ev):
                     break
         else:
-            _run_processes(spec, quota, seeds, config, handle)
+            _run_processes(spec, quota, seeds, config, handle, world)
         if status == "complete" and counts["written"] != need:  # cannot happen; never say complete if it did
             status, message = "error", f"the workers sent {counts['written']} samples, not {need}"
     except KeyboardInterrupt as exc:
@@ -433,7 +483,7 @@ def _how_it_ended(pr) -> str:
     return f"process {pr.pid} exited (code {code}) before it finished"
 
 
-def _run_processes(spec, quota, seeds, config, handle):
+def _run_processes(spec, quota, seeds, config, handle, world=None):
     """Run one process per worker with a quota and feed their events to ``handle``.
 
     A worker whose pipe ends before it reported "done" (killed, crashed)
@@ -448,7 +498,7 @@ def _run_processes(spec, quota, seeds, config, handle):
                 continue
             r, w = ctx.Pipe(duplex=False)
             conns[r] = i
-            pr = ctx.Process(target=_worker_main, args=(spec.to_dict(), n, s, i, config, w), daemon=True)
+            pr = ctx.Process(target=_worker_main, args=(spec.to_dict(), n, s, i, config, w, world), daemon=True)
             try:
                 pr.start()
             finally:

@@ -16,7 +16,7 @@ from pokeplan.model import load_model
 from pokeplan.objects import ObjectSpec, load_object
 from pokeplan.planner import Planner
 from pokeplan.policies import GreedyReactivePolicy, run_policy
-from pokeplan.world import PushWorld
+from pokeplan.worlds import PushWorld
 
 
 @pytest.fixture(scope="module")

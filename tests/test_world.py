@@ -7,7 +7,7 @@ import pytest
 
 from pokeplan import se2
 from pokeplan.objects import load_object
-from pokeplan.world import PushWorld, WorldConfig
+from pokeplan.worlds import PushWorld, WorldConfig
 
 # edge middles of the 0.10 x 0.06 box, counter-clockwise from (-0.05, -0.03)
 BOTTOM_MIDDLE = 0.05 / 0.32  # contact (0, -0.03), inward normal +y

@@ -78,7 +78,7 @@ def random_object(rng: np.random.Generator, index: int = 0) -> ObjectSpec:
 def collect(sequences: int, out, seed: int = 0, steps: int = 10, scale: float = 0.003,
             progress: Callable[[int], None] | None = None) -> dict:
     """Push random objects for ``sequences`` sequences of ``steps`` pushes; write ``out`` (.npz)."""
-    from ..world import PushWorld
+    from ..worlds import ObjectLost, PushWorld
 
     sequences = integer(sequences, "sequences", 1, 1_000_000)
     steps = integer(steps, "steps", 1, 1000)
@@ -106,9 +106,10 @@ def collect(sequences: int, out, seed: int = 0, steps: int = 10, scale: float = 
                     c = pixel_actions_to_controls(spec, pose, a[None], view)[0]
                     if np.isfinite(c[0]) and c[2] > 1e-3:
                         break
-                res = world.execute(spec.push_at(pose, c, world.config.pusher_radius, world.config.clearance))
-                if not res.ok:  # tipped or lost: put it back where it was and record no motion
-                    world.reset_object(pose)
+                try:
+                    world.execute(spec.push_at(pose, c, world.config.pusher_radius, world.config.clearance))
+                except ObjectLost:  # tipped or lost: put it back where it was and record no motion
+                    world.reset(pose)
                 pose = world.observe()
                 actions[i, t] = a
                 poses[i, t + 1] = pose

@@ -1,5 +1,10 @@
 """The PyBullet push world: a table, one object, a round pusher, obstacles.
 
+It implements the :class:`pokeplan.worlds.base.World` protocol (observe,
+execute, reset, close) and offers more: ``execute`` returns a
+:class:`PushResult`, ``push((s, beta, d))`` pushes by an object-frame control,
+``render()`` draws the table.
+
 World frame: x-y on the table surface (z = 0 is the table top), meters and
 radians. Object poses are SE(2) poses ``(x, y, theta)`` of the object frame
 (the footprint's geometric centre, see :mod:`pokeplan.objects`), not of the
@@ -29,9 +34,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import se2
-from .errors import MissingDependency, PokeplanError
-from .objects import ObjectSpec
+from .. import se2
+from ..errors import MissingDependency, PokeplanError
+from ..objects import ObjectSpec
+from .base import ObjectLost
 
 __all__ = ["WorldConfig", "PushResult", "PushWorld"]
 
@@ -175,6 +181,7 @@ class PushWorld:
         if self.client < 0:
             raise PokeplanError("could not start PyBullet" + (" with a GUI (is there a display?)" if gui else ""))
         self.obstacle_ids: list[int] = []
+        self.last_result: PushResult | None = None
         self._build()
         self.reset_object(start_pose)
 
@@ -346,9 +353,19 @@ class PushWorld:
         return self._execute_line(before, start, u, length)
 
     def execute(self, push) -> PushResult:
-        """Execute a :class:`pokeplan.objects.Push` along its world-frame stroke
-        (pre-push point to the end of the stroke)."""
-        return self.push_world(push.prepush_world, push.end_world)
+        """Execute a :class:`pokeplan.objects.Push` along its world-frame stroke (pre-push point to
+        the end of the stroke), as the World protocol asks: raises ObjectLost when the object tipped
+        over or left the table. Returns the :class:`PushResult` (also kept as ``last_result``)."""
+        res = self.push_world(push.prepush_world, push.end_world)
+        self.last_result = res
+        if res.tipped or res.off_table:
+            raise ObjectLost(f"the object {'tipped over' if res.tipped else 'left the table'} "
+                             f"at ({res.pose_after[0]:+.3f}, {res.pose_after[1]:+.3f})")
+        return res
+
+    def reset(self, pose) -> None:
+        """Put the object flat at SE(2) ``pose``, at rest (the World protocol's reset)."""
+        self.reset_object(pose)
 
     def add_scene(self, scene) -> list[int]:
         """Add a :class:`pokeplan.scene.Scene`'s obstacles as static bodies; returns their ids."""
