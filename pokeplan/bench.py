@@ -329,6 +329,8 @@ ROW_KEYS = {"key": str, "policy": str, "task": str, "object": str, "tolerance": 
 def read_rows(path) -> list[dict]:
     """The rows of a ``rows.jsonl`` that :func:`run_bench` wrote. Lines that are not such a row (a line
     cut by an interrupted run, a foreign or damaged line) are skipped: their trials run again."""
+    if Path(path).is_symlink() or not Path(path).is_file():
+        raise PokeplanError(f"{path} is not a regular file (a link or a pipe?); give a fresh --out folder")
     try:
         raw = Path(path).read_bytes()
     except OSError as exc:
@@ -364,6 +366,8 @@ def run_bench(trials, policies, out: Path | None = None, workers: int = 2, max_p
         from .files import check_output
 
         check_output(out, (), "out")
+    if out is not None and (Path(out).is_symlink() or (Path(out).exists() and not Path(out).is_file())):
+        raise PokeplanError(f"{out} is not a regular file (a link or a pipe?); give a fresh --out folder")
     done: dict[tuple[str, str], dict] = {}
     if out is not None and Path(out).exists():
         for r in read_rows(out):

@@ -19,6 +19,11 @@ import click
 from .errors import ExplorationStopped, InvalidArgument, InvalidArgumentType, PokeplanError
 
 
+def _one_line(text: str) -> str:
+    """A message on one line: a file name with a newline in it must not split the error."""
+    return text.replace("\r", "\\r").replace("\n", "\\n")
+
+
 def _usage_error(exc: click.UsageError):
     """Click's parse errors as one line, exit code 2 (a group called without a command shows its help)."""
     if isinstance(exc, getattr(click.exceptions, "NoArgsIsHelpError", ())):
@@ -61,8 +66,12 @@ class _Group(click.Group):
         try:
             return super().invoke(ctx)
         except PokeplanError as exc:
-            click.echo(f"pokeplan: error: {exc}", err=True)
+            click.echo(f"pokeplan: error: {_one_line(str(exc))}", err=True)
             ctx.exit(exc.exit_code)
+        except OSError as exc:  # the operating system refused a path (too long, not a folder, ...)
+            where = f"{exc.filename}: " if exc.filename else ""
+            click.echo(f"pokeplan: error: {_one_line(where + (exc.strerror or str(exc)))}", err=True)
+            ctx.exit(2)
         except click.UsageError as exc:  # click's own parse errors, one line like ours
             _usage_error(exc)
         except KeyboardInterrupt:
@@ -134,7 +143,8 @@ def explore(object_name, samples, add, out, seed, workers, gui, plot, beta_max, 
 
     from .explore import MAX_SAMPLES, ExploreConfig, SafeZone
     from .explore import explore as run_exploration
-    from .files import check_output, safe_slug
+    from .files import safe_slug
+    from .plots import check_plot_path
     from .objects import PushBounds, load_object
     from .worlds import WorldConfig
 
@@ -154,7 +164,7 @@ def explore(object_name, samples, add, out, seed, workers, gui, plot, beta_max, 
     )
     out = out or f"data/{safe_slug(spec.name)}.sqlite"
     if plot:
-        check_output(plot, [out], "--plot")
+        check_plot_path(plot, [out], "--plot")
     if gui:
         workers = 1  # one window
     bar = tqdm(total=samples, unit="push", desc=f"exploring {spec.name}", file=sys.stderr, delay=0.5,
@@ -263,8 +273,9 @@ def dataset_export(path, csv_path, npz_path):
 def dataset_plot(path, out, contact_s):
     """Draw pushes that share a contact point and their outcomes (Fig. 3)."""
     from .dataset import Dataset
-    from .plots import plot_exploration
+    from .plots import check_plot_path, plot_exploration
 
+    check_plot_path(out, [path], "--out")
     with Dataset.open(path) as ds:
         if len(ds) == 0:
             raise PokeplanError(f"{path} holds no samples")
@@ -321,11 +332,11 @@ def fit(data, out, max_epochs, patience, hidden, activation, eta, learning_rate,
     from tqdm import tqdm
 
     from . import model as fm
-    from .files import check_output
+    from .plots import check_plot_path
 
     out_path = fm.check_model_output(out, inputs=(data,))
     if plot:
-        check_output(plot, (data, out), "--plot")
+        check_plot_path(plot, (data, out), "--plot")
     config = fm.ModelConfig(hidden=_parse_hidden(hidden), activation=activation, eta=eta, learning_rate=learning_rate,
                             weight_decay=weight_decay, batch_size=batch_size, max_epochs=max_epochs,
                             patience=patience).check_trainable()
@@ -391,11 +402,11 @@ def evaluate(model_path, data, as_json, plot, force):
     """Score a forward model (name or file) on a dataset of its object."""
     from . import model as fm
 
-    from .files import check_output
+    from .plots import check_plot_path
 
     inputs = [p for p in (model_path, data) if Path(p).is_file()]
     if plot:
-        check_output(plot, inputs, "--plot")
+        check_plot_path(plot, inputs, "--plot")
     model = fm.load_model(model_path)
     spec, a, ids = _load_training_data(data)
     fm.check_training_data(a["features"], a["displacement"], ids, min_samples=10)
@@ -487,12 +498,12 @@ def plan(goal, start, model_name, scene, planner_name, time_limit, max_iteration
     from .planner import Planner
     from .scene import load_scene
 
-    from .files import check_output
+    from .plots import check_plot_path
 
     goal_pose = parse_pose(goal, "--goal")
     start_pose = parse_pose(start, "--start")
     if plot:
-        check_output(plot, [p for p in (model_name, scene, pushnet_path) if p and Path(p).is_file()], "--plot")
+        check_plot_path(plot, [p for p in (model_name, scene, pushnet_path) if p and Path(p).is_file()], "--plot")
     if pushnet_path and scorer != "pushnet":
         raise PokeplanError("--pushnet is used only with --scorer pushnet")
     sc = load_scene(scene)
@@ -547,6 +558,7 @@ def run_cmd(goal, start, object_name, model_name, scene, policy, scorer, pushnet
     from .bench import policy_name, simulate_run, simulated_object
     from .execute import ExecutionOptions
     from .files import check_output
+    from .plots import check_plot_path
     from .scene import load_scene
 
     goal_pose, start_pose = parse_pose(goal, "--goal"), parse_pose(start, "--start")
@@ -558,9 +570,10 @@ def run_cmd(goal, start, object_name, model_name, scene, policy, scorer, pushnet
     if pushnet_path and "pushnet" not in policy:
         raise PokeplanError("--pushnet is used only by --policy pushnet or --scorer pushnet")
     inputs = [p for p in (model_name, scene, object_name, pushnet_path) if p and Path(str(p)).is_file()]
-    for opt, path in (("--plot", plot), ("--record", record)):
-        if path:
-            check_output(path, inputs, opt)
+    if plot:
+        check_plot_path(plot, inputs, "--plot")
+    if record:
+        check_output(record, inputs, "--record")
     rec = simulate_run(goal_pose, start_pose, object_name, model_name, sc, policy, "both", seed,
                        plan_tolerance=(position_tolerance, orientation_tolerance), options=options, gui=gui,
                        on_frame=frames.append if frames is not None else None, pushnet=pushnet_path, world=world)

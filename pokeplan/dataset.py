@@ -452,6 +452,14 @@ def _open_checked(path: Path, action: str) -> tuple[sqlite3.Connection, ObjectSp
         missing = [t for t in ("schema", "meta", "runs", "samples") if t not in tables]
         if missing:
             raise DatasetError(f"{path} is not a pokeplan dataset (no table {missing[0]})")
+        cols = [r[1] for r in conn.execute("PRAGMA table_info(samples)")]
+        if cols != ["id", *_NAMES]:
+            odd = sorted(set(cols) ^ {"id", *_NAMES}) or ["their order"]
+            raise DatasetError(f"{path} is not a pokeplan dataset (its samples table differs in {', '.join(odd)[:80]})")
+        triggers = [r[0] for r in conn.execute("SELECT name FROM sqlite_master WHERE type = 'trigger'")]
+        if triggers:
+            raise DatasetError(f"{path} is not a pokeplan dataset (it holds triggers: {', '.join(triggers)[:60]}); "
+                               "refusing to write to it")
         row = conn.execute("SELECT version FROM schema").fetchone()
         meta = dict(conn.execute("SELECT key, value FROM meta").fetchall())
     except sqlite3.Error as exc:
@@ -463,7 +471,7 @@ def _open_checked(path: Path, action: str) -> tuple[sqlite3.Connection, ObjectSp
         conn.close()
         raise
     version = row[0] if row else None
-    if type(version) is not int:
+    if type(version) is not int or version < 1:
         conn.close()
         raise DatasetError(f"{path} is not a pokeplan dataset (its schema version is {version!r})")
     if version > SCHEMA_VERSION:

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import se2
-from .errors import InvalidArgumentType, PokeplanError
+from .errors import InvalidArgumentType
 from .objects import ObjectSpec, Push
 from .planner import GoalRegion, Plan, Planner
 from . import validate
@@ -179,7 +179,8 @@ class Executor:
                              tuple(plans), time.perf_counter() - t0, seed, self.planner.planner_name, message)
 
         def replan(at):
-            p = self.planner.plan(at, goal, time_limit=opt.plan_time_limit, seed=seed + len(plans),
+            p = self.planner.plan(at, goal, time_limit=opt.plan_time_limit,
+                                  seed=(seed + len(plans)) % (validate.MAX_SEED + 1),
                                   start_may_touch=bool(plans))  # after a push the object may rest on a wall
             plans.append(p)
             return p

@@ -116,6 +116,10 @@ class ExploreConfig:
         for name, kind in (("bounds", PushBounds), ("zone", SafeZone), ("world", WorldConfig)):
             if not isinstance(getattr(self, name), kind):
                 raise InvalidArgumentType(f"{name} must be a {kind.__name__}, got {getattr(self, name)!r:.60}")
+        (x0, x1), (y0, y1), (cx, cy) = self.world.table_x, self.world.table_y, self.zone.centre
+        if not (x0 < cx < x1 and y0 < cy < y1):
+            raise InvalidArgument(f"zone.centre ({cx:g}, {cy:g}) lies off the table x {self.world.table_x}, "
+                                  f"y {self.world.table_y} (m)")
 
     def to_dict(self) -> dict:
         return {"bounds": asdict(self.bounds), "zone": asdict(self.zone), "world": asdict(self.world)}
@@ -131,6 +135,7 @@ class WorkerEvent:
     message: str = ""
 
 
+MAX_SKIPPED_IN_A_ROW = 200  # pushes without a sample before a worker gives up (a broken world or config)
 NO_CONTACT_TRANSLATION = 2e-4  # m: a push that moved the object less than this (and turned it
 NO_CONTACT_ROTATION = 2e-3  # rad: less than this) did not touch it
 
@@ -172,8 +177,13 @@ def explore_worker(spec: ObjectSpec, n: int, seed_seq: np.random.SeedSequence, w
         except ResetUnavailable:
             pass  # a robot: the object starts where it is
         pose = np.asarray(w.observe(), float)
-        seq = 0
+        seq = skipped_in_a_row = 0
         while seq < n:
+            if skipped_in_a_row >= MAX_SKIPPED_IN_A_ROW:
+                yield WorkerEvent("stopped", worker, message=(
+                    f"{skipped_in_a_row} pushes in a row gave no sample (the object did not move, or was lost): "
+                    "check the push distances, the safe zone and the world"))
+                return
             if zone.distance(pose) > zone.emergency_radius:
                 yield WorkerEvent("stopped", worker, message=(
                     f"object at ({pose[0]:+.3f}, {pose[1]:+.3f}) m is {zone.distance(pose):.3f} m from the safe "
@@ -192,11 +202,13 @@ def explore_worker(spec: ObjectSpec, n: int, seed_seq: np.random.SeedSequence, w
                         "again to resume"))
                     return
                 pose = np.asarray(w.observe(), float)
+                skipped_in_a_row += 1
                 yield WorkerEvent("skipped", worker, message="lost")
                 continue
             pose = np.asarray(w.observe(), float)
             disp = se2.relative(before, pose)
             if math.hypot(disp[0], disp[1]) < NO_CONTACT_TRANSLATION and abs(disp[2]) < NO_CONTACT_ROTATION:
+                skipped_in_a_row += 1
                 yield WorkerEvent("skipped", worker, message="no_contact")
                 continue
             feats = spec.features(control[None])[0]
@@ -205,6 +217,7 @@ def explore_worker(spec: ObjectSpec, n: int, seed_seq: np.random.SeedSequence, w
                 displacement=disp, pose_before=before, pose_after=pose,
                 homing=homing, timestamp=time.time()))
             seq += 1
+            skipped_in_a_row = 0
     finally:
         w.close()
     yield WorkerEvent("done", worker)

@@ -87,16 +87,25 @@ def atomic_write(path, write: Callable, text: bool = False, error: type[Pokeplan
         raise error(f"{path} is a directory; give a file name")
     check_output(path, inputs, name)
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    made = []  # folders this call creates, removed again if it fails
     try:
-        if not path.parent.exists():
-            path.parent.mkdir(parents=True, exist_ok=True)
+        parent = path.parent
+        while not parent.exists() and parent != parent.parent:
+            made.append(parent)
+            parent = parent.parent
+        for d in reversed(made):
+            d.mkdir()
         with open(tmp, "w" if text else "wb", newline="" if text else None) as fh:
             write(fh)
         os.replace(tmp, path)
-    except OSError as exc:
-        tmp.unlink(missing_ok=True)
-        raise error(f"cannot write {label}: {exc.strerror or exc}") from None
-    except BaseException:
-        tmp.unlink(missing_ok=True)
+    except BaseException as exc:
+        try:
+            tmp.unlink(missing_ok=True)
+            for d in made:
+                d.rmdir()
+        except OSError:
+            pass
+        if isinstance(exc, OSError):
+            raise error(f"cannot write {label}: {exc.strerror or exc}") from None
         raise
     return path

@@ -54,6 +54,7 @@ ACTIVATIONS = ("relu", "tanh", "elu")
 MAX_WIDTH = 4096  # units per hidden layer
 MAX_DEPTH = 16  # hidden layers
 MAX_MODEL_BYTES = 256 << 20
+MAX_FEATURE = 1000.0  # |feature| and |displacement| (m, rad) beyond this are not pushes on a table
 
 
 class ModelError(PokeplanError):
@@ -187,6 +188,8 @@ class ForwardModel:
         for key, n in (("in_low", 6), ("in_high", 6), ("out_mean", 3), ("out_scale", 3)):
             if getattr(self, key).shape != (n,):
                 raise ModelError(f"{key} has shape {getattr(self, key).shape}, expected ({n},)")
+        if np.any(self.in_high < self.in_low) or np.any(self.out_scale <= 0):
+            raise ModelError("the model's normalisation is invalid (in_high below in_low, or out_scale not positive)")
         arrays = [a for wb in self.weights for a in wb] + [self.in_low, self.in_high, self.out_mean, self.out_scale]
         if not all(np.all(np.isfinite(a)) for a in arrays):
             raise ModelError("the model holds NaN or infinite weights")
@@ -324,7 +327,7 @@ class ForwardModel:
         if not isinstance(meta, dict):
             raise ModelError(f"{path}: the model metadata is a JSON {type(meta).__name__}, not an object")
         version = meta.get("format_version")
-        if isinstance(version, bool) or not isinstance(version, int) or version > FORMAT_VERSION:
+        if isinstance(version, bool) or not isinstance(version, int) or not 1 <= version <= FORMAT_VERSION:
             raise ModelError(f"{path} has model format {version!r:.20}; this pokeplan reads up to {FORMAT_VERSION} "
                              "(upgrade pokeplan)")
         try:
@@ -461,6 +464,10 @@ def check_training_data(features, targets, object_ids=None, min_samples: int = M
     if bad.any():
         raise ModelError(f"the dataset has {int(bad.sum())} samples with NaN or infinite values "
                          f"(first at row {int(np.flatnonzero(bad)[0])})")
+    huge = (np.abs(f) > MAX_FEATURE).any(axis=1) | (np.abs(t) > MAX_FEATURE).any(axis=1)
+    if huge.any():
+        raise ModelError(f"the dataset has {int(huge.sum())} samples with values beyond {MAX_FEATURE:g} (m or rad; "
+                         f"first at row {int(np.flatnonzero(huge)[0])}): not pushes of an object on a table")
     if object_ids is not None and len(set(object_ids)) > 1:
         raise ModelError(f"the dataset mixes objects ({', '.join(sorted(set(object_ids)))}); "
                          "a forward model is for one object")

@@ -192,7 +192,7 @@ class PushBounds:
 
     def __post_init__(self):
         number(self.beta_max, "beta_max", 0.0, math.pi / 2, low_open=True, high_open=True, unit="rad")
-        number(self.d_min, "d_min", 0.0, 1.0, low_open=True, unit="m")
+        number(self.d_min, "d_min", 0.001, 1.0, unit="m")  # a push shorter than 1 mm moves nothing
         number(self.d_max, "d_max", 0.0, 1.0, low_open=True, unit="m")
         if not (0.0 < self.d_min <= self.d_max):
             raise ObjectSpecError(
@@ -315,12 +315,14 @@ class ObjectSpec:
 
     def check_plausible(self) -> "ObjectSpec":
         """Raise ObjectSpecError unless this is a pushable object on a table: 3 mm to 1 m from the
-        centre to the farthest contour point, at most 1 m tall and 100 kg, friction at most 5.
+        centre to the farthest contour point, 1 mm to 1 m tall, 1 g to 100 kg, friction at most 5.
         New specs (object files) must pass; specs read back from datasets and models are not held to it."""
-        if not (self.height <= MAX_OBJECT_HEIGHT and self.mass <= MAX_OBJECT_MASS and self.friction <= MAX_FRICTION):
+        if not (1e-3 <= self.height <= MAX_OBJECT_HEIGHT and 1e-3 <= self.mass <= MAX_OBJECT_MASS
+                and self.friction <= MAX_FRICTION):
             raise ObjectSpecError(
-                f"object {self.name!r}: needs height <= {MAX_OBJECT_HEIGHT:g} m, mass <= {MAX_OBJECT_MASS:g} kg and "
-                f"friction <= {MAX_FRICTION:g} (got {self.height:g} m, {self.mass:g} kg, {self.friction:g})"
+                f"object {self.name!r}: needs 1 mm <= height <= {MAX_OBJECT_HEIGHT:g} m, 1 g <= mass <= "
+                f"{MAX_OBJECT_MASS:g} kg and friction <= {MAX_FRICTION:g} (got {self.height:g} m, {self.mass:g} kg, "
+                f"{self.friction:g})"
             )
         if not MIN_OBJECT_RADIUS <= self.contour.radius <= MAX_OBJECT_RADIUS:
             raise ObjectSpecError(
@@ -491,7 +493,10 @@ def _spec_from_data(data: dict, where: str, base: Path | None) -> ObjectSpec:
     unknown = set(data) - _COMMON_KEYS - _SHAPE_KEYS[shape]
     if unknown:
         raise ObjectSpecError(f"{where}: unknown field(s) {', '.join(sorted(unknown))} for a {shape}")
-    name = data.get("name") or safe_slug(Path(where).stem if base is not None else where.split(":")[-1])
+    name = data["name"] if "name" in data else safe_slug(Path(where).stem if base is not None
+                                                         else where.split(":")[-1])
+    if not isinstance(data.get("description", ""), str):
+        raise ObjectSpecError(f"{where}: 'description' must be a string")
     if not isinstance(name, str) or not NAME_RE.fullmatch(name):
         raise ObjectSpecError(f"{where}: 'name' must be 1-64 letters, digits and _ . + - starting with a letter or "
                               f"digit (it names files), got {name!r:.60}")

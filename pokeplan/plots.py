@@ -22,6 +22,22 @@ def _pyplot():
     return plt
 
 
+PLOT_FORMATS = ("png", "pdf", "svg", "jpg", "jpeg")
+
+
+def check_plot_path(path, inputs=(), name: str = "plot") -> Path:
+    """Raise before any work if a plot cannot go to ``path``: an unknown format (the suffix:
+    png, pdf, svg, jpg; none means png), or one of ``inputs`` / an existing dataset."""
+    from .errors import InvalidArgument
+    from .files import check_output
+
+    path = check_output(path, inputs, name)
+    fmt = path.suffix[1:].lower() or "png"
+    if fmt not in PLOT_FORMATS:
+        raise InvalidArgument(f"{name} {path}: format {fmt!r} is not one of {', '.join(PLOT_FORMATS)}")
+    return path
+
+
 def _save(fig, path, inputs=()):
     """Write ``fig`` atomically (format from the suffix, PNG by default); never over an input."""
     path = Path(path)

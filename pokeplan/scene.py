@@ -278,12 +278,12 @@ def scene_from_toml(text: str, where: str = "<scene>", base: Path | None = None)
         if not isinstance(name, str) or len(name) > 100:
             fail(i, "name", "must be a string of at most 100 characters")
         height = ob.get("height", 0.1)
-        if not (_is_number(height) and height > 0):
-            fail(i, "height", "must be a positive number (m)")
+        if not (_is_number(height) and 0 < height <= 10.0):
+            fail(i, "height", "must be a positive number of at most 10 (m)")
         if "center" in ob and not _is_numbers(ob["center"], 2):
             fail(i, "center", "must be [x, y] (m)")
-        if "yaw" in ob and not _is_number(ob["yaw"]):
-            fail(i, "yaw", "must be a number (rad)")
+        if "yaw" in ob and not (_is_number(ob["yaw"]) and abs(ob["yaw"]) <= 1000.0):
+            fail(i, "yaw", "must be a number of at most 1000 in size (rad)")
         try:
             if kind == "box":
                 if not (_is_numbers(ob["size"], 2) and min(ob["size"]) > 0):

@@ -635,7 +635,7 @@ GOOD_META = json.dumps({"variant": "push_net_nomem", "format_version": 1})
     (lambda: _safetensors({"a": np.zeros(3, np.float32)}, "{}"), "names no Push-Net variant"),
     (lambda: _safetensors({"a": np.zeros(3, np.float32)}, '{"variant": "resnet"}'), "names no Push-Net variant"),
     (lambda: _safetensors({"a": np.zeros(3, np.float32)}, '{"variant": "push_net", "format_version": "1"}'),
-     "format version is not an integer"),
+     "format version is not a positive integer"),
     (lambda: _safetensors({"a": np.zeros(3, np.float32)}, '{"variant": "push_net", "format_version": 99}'),
      "format 99"),
     (lambda: _safetensors({"a": np.zeros(3, np.float32)}, GOOD_META), "do not fit push_net_nomem: missing"),

@@ -40,7 +40,7 @@ def test_objects_lists_builtins():
 @pytest.mark.parametrize("args,msg", [
     (["explore", "--object", "sphere"], "unknown object 'sphere'"),
     (["explore", "--samples", "-5"], "--samples must be positive"),
-    (["explore", "--d-min", "-0.01"], "--d-min must be > 0 m, got -0.01"),
+    (["explore", "--d-min", "-0.01"], "--d-min must be >= 0.001 m, got -0.01"),
     (["explore", "--safe-radius", "0.5"], "safe_radius < emergency_radius"),
     (["dataset", "info", "missing.sqlite"], "does not exist"),
     (["dataset", "export", "missing.sqlite"], "--csv"),

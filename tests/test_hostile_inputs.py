@@ -22,7 +22,6 @@ import pytest
 from click.testing import CliRunner
 
 from pokeplan.cli import main
-from pokeplan.dataset import Dataset
 from pokeplan.explore import explore
 from pokeplan.model import default_models_dir
 from pokeplan.objects import load_object

@@ -57,7 +57,7 @@ def test_control_bounds(rng):
 
 @pytest.mark.parametrize("bad,match", [(dict(beta_max=0.0), "beta_max must be > 0"),
                                        (dict(beta_max=2.0), "beta_max must be < 1.5708"),
-                                       (dict(d_min=-0.01), "d_min must be > 0 m"),
+                                       (dict(d_min=-0.01), "d_min must be >= 0.001 m"),
                                        (dict(d_max=float("inf")), "d_max must be a finite number"),
                                        (dict(d_min=0.05, d_max=0.02), "d_min <= d_max")])
 def test_bad_bounds_rejected(bad, match):

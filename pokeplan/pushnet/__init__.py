@@ -104,6 +104,8 @@ def check_weights(state_dict, variant: str) -> dict[str, np.ndarray]:
             raise CheckpointError(f"the weights do not fit {variant}: {name} is {v.dtype}, not float32")
         if v.shape != shape:
             raise CheckpointError(f"the weights do not fit {variant}: {name} has shape {v.shape}, expected {shape}")
+        if not np.all(np.isfinite(v)):
+            raise CheckpointError(f"the weights of {variant} hold NaN or infinite values ({name})")
         out[name] = v
     return out
 
@@ -222,9 +224,9 @@ def _read_converted(path: Path):
         meta = None
     if not isinstance(meta, dict):
         raise CheckpointError(f"{path}: its Push-Net metadata is not a JSON object")
-    version = meta.get("format_version", 0)
-    if type(version) is not int:
-        raise CheckpointError(f"{path}: its Push-Net format version is not an integer")
+    version = meta.get("format_version", 1)
+    if type(version) is not int or version < 1:
+        raise CheckpointError(f"{path}: its Push-Net format version is not a positive integer")
     if version > FORMAT_VERSION:
         raise CheckpointError(f"{path} has Push-Net format {version}; this pokeplan reads up to {FORMAT_VERSION}")
     variant = meta.get("variant")

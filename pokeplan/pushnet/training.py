@@ -130,6 +130,8 @@ def _load_data(path) -> dict:
     object of metadata with a positive ``scale``. Anything else is a PokeplanError."""
     if not isinstance(path, (str, Path)):
         raise InvalidArgumentType(f"data must be a path to a sequence file, got {type(path).__name__}")
+    if not Path(path).is_file():
+        raise PokeplanError(f"sequence file {path} does not exist or is not a regular file")
     try:
         if Path(path).stat().st_size > MAX_SEQUENCE_FILE_BYTES:
             raise PokeplanError(f"{path} is larger than {MAX_SEQUENCE_FILE_BYTES >> 30} GB; not a sequence file")
@@ -138,12 +140,12 @@ def _load_data(path) -> dict:
             d["meta"] = json.loads(str(z["meta"]))
     except PokeplanError:
         raise
-    except (OSError, KeyError, ValueError, TypeError, EOFError, RecursionError) as exc:
+    except (OSError, KeyError, ValueError, TypeError, EOFError, RecursionError, MemoryError) as exc:
         raise PokeplanError(f"{path} is not a Push-Net sequence file ({type(exc).__name__}: {str(exc)[:80]})") from None
     c, m, p, a = d["contours"], d["coms"], d["poses"], d["actions"]
     ok = (c.ndim == 3 and c.shape[1] <= 64 and c.shape[2] == 2 and m.shape == (len(c), 2)
           and p.ndim == 3 and p.shape[0] == len(c) and p.shape[1] >= 2 and p.shape[2] == 3
-          and a.shape == (len(c), p.shape[1] - 1, 4))
+          and a.shape == (len(c), p.shape[1] - 1, 4) and len(c) >= 1)
     if not ok:
         raise PokeplanError(f"{path} is not a Push-Net sequence file: arrays of shapes contours {c.shape}, "
                             f"coms {m.shape}, poses {p.shape}, actions {a.shape} do not fit together")

@@ -35,11 +35,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import se2
-from ..errors import MissingDependency, PokeplanError
+from .. import validate
+from ..errors import InvalidArgument, InvalidArgumentType, MissingDependency, PokeplanError
+from ..validate import integer, number
 from ..objects import ObjectSpec
 from .base import ObjectLost
 
-__all__ = ["WorldConfig", "PushResult", "PushWorld"]
+__all__ = ["WorldConfig", "PushResult", "PushWorld", "MAX_PUSH_LENGTH"]
+
+MAX_PUSH_LENGTH = 1.0  # m: the longest stroke one push may make
 
 
 @dataclass(frozen=True)
@@ -67,9 +71,24 @@ class WorldConfig:
 
     def __post_init__(self):
         if self.friction_model not in ("pyramid", "cone"):
-            raise PokeplanError(f"friction_model must be 'pyramid' or 'cone', got {self.friction_model!r}")
-        if self.push_speed <= 0 or self.pusher_radius <= 0 or self.time_step <= 0:
-            raise PokeplanError("push_speed, pusher_radius and time_step must be positive")
+            raise InvalidArgument(f"friction_model must be 'pyramid' or 'cone', got {self.friction_model!r:.30}")
+        for key, low, high in (("time_step", 1e-5, 0.1), ("push_speed", 1e-4, 10.0), ("pusher_radius", 1e-3, 0.1),
+                               ("pusher_length", 1e-3, 1.0), ("pusher_friction", 0.0, 10.0),
+                               ("pusher_max_force", 1e-3, 1e6), ("clearance", 0.0, 0.1),
+                               ("approach_margin", 0.0, 0.1), ("transit_speed_factor", 1.0, 100.0),
+                               ("settle_linear_speed", 0.0, 1.0), ("settle_angular_speed", 0.0, 10.0),
+                               ("tip_angle", 0.0, math.pi / 2)):
+            number(getattr(self, key), key, low, high)
+        for key, low, high in (("solver_iterations", 1, 10_000), ("settle_quiet_steps", 1, 100_000),
+                               ("settle_max_steps", 1, 1_000_000)):
+            integer(getattr(self, key), key, low, high)
+        for key in ("table_x", "table_y"):
+            v = getattr(self, key)
+            if not (isinstance(v, (tuple, list)) and len(v) == 2):
+                raise InvalidArgumentType(f"{key} must be (min, max) in meters, got {v!r:.40}")
+            lo, hi = number(v[0], f"{key}[0]", -100.0, 100.0), number(v[1], f"{key}[1]", -100.0, 100.0)
+            if not lo < hi:
+                raise InvalidArgument(f"{key} must be (min, max) with min < max, got {v!r:.40}")
 
 
 @dataclass(frozen=True)
@@ -171,6 +190,12 @@ class PushWorld:
 
     def __init__(self, spec: ObjectSpec, config: WorldConfig | None = None, gui: bool = False,
                  start_pose=(0.0, 0.0, 0.0)):
+        from ..objects import load_object
+
+        spec = load_object(spec)
+        if config is not None and not isinstance(config, WorldConfig):
+            raise InvalidArgumentType(f"config must be a WorldConfig, got {type(config).__name__}")
+        start_pose = validate.pose(start_pose, "start_pose")
         if gui:
             require_display()
         self.p = _pybullet()
@@ -345,6 +370,13 @@ class PushWorld:
         clearance and then ``d`` meters at ``push_speed``. Retreat: it backs off
         by the clearance and is parked above the table. Then the object settles.
         """
+        try:
+            c = np.asarray(control, dtype=float).reshape(3)
+        except (TypeError, ValueError):
+            raise InvalidArgumentType(f"control must be (s, beta, d), three numbers, got {control!r:.40}") from None
+        if not np.all(np.isfinite(c)) or not 0.0 < c[2] <= MAX_PUSH_LENGTH:
+            raise InvalidArgument(f"control must be finite with 0 < d <= {MAX_PUSH_LENGTH:g} m, got {c.tolist()}")
+        control = c
         before = self.observe()
         st = self.spec.stroke(before, np.atleast_2d(control), self.config.pusher_radius, self.config.clearance)
         start = st.prepush[0]
@@ -382,10 +414,14 @@ class PushWorld:
     def push_world(self, start_world, end_world) -> PushResult:
         """Push along a world-frame line: pusher centre from ``start_world`` to ``end_world`` (x, y)."""
         before = self.observe()
-        a, b = np.asarray(start_world, float), np.asarray(end_world, float)
+        try:
+            a, b = np.asarray(start_world, float).reshape(2), np.asarray(end_world, float).reshape(2)
+        except (TypeError, ValueError):
+            raise InvalidArgumentType("a push's start and end must be points (x, y) in meters") from None
         length = float(np.hypot(*(b - a)))
-        if length <= 0:
-            raise PokeplanError("a push needs distinct start and end points")
+        if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b)) and 0 < length <= MAX_PUSH_LENGTH + 0.1):
+            raise InvalidArgument(f"a push needs finite, distinct start and end points at most "
+                                  f"{MAX_PUSH_LENGTH + 0.1:g} m apart, got {a.tolist()} -> {b.tolist()}")
         return self._execute_line(before, a, (b - a) / length, length)
 
     def _execute_line(self, before, start, u, length) -> PushResult:
