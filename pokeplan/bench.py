@@ -143,6 +143,13 @@ def simulate_run(goal, start=(0.0, 0.0, 0.0), object_name: str | None = None, mo
     for name, tol in (("success_tolerance", success_tolerance), ("plan_tolerance", plan_tolerance)):
         if tol is not None and not (isinstance(tol, (tuple, list)) and len(tol) == 2):
             raise InvalidArgumentType(f"{name} must be (meters, radians) or None")
+    if options is not None and not isinstance(options, ExecutionOptions):
+        raise InvalidArgumentType(f"options must be ExecutionOptions or None, got {type(options).__name__}")
+    if planner_options is not None and not isinstance(planner_options, dict):
+        raise InvalidArgumentType(f"planner_options must be a dict of PlannerOptions fields, got "
+                                  f"{type(planner_options).__name__}")
+    if on_frame is not None and not callable(on_frame):
+        raise InvalidArgumentType(f"on_frame must be a callable or None, got {type(on_frame).__name__}")
     net = None
     if policy in ("pushnet", "kayser_pushnet"):
         if pushnet is None:
@@ -233,7 +240,7 @@ def make_trials(tasks, objects, n_trials: int, seed: int = 0, tolerances=("pushn
     seed = validate.seed(seed)
     tasks, objects, scenes, scene_objects = (_names(v, k) for v, k in (
         (tasks, "tasks"), (objects, "objects"), (scenes, "scenes"), (scene_objects, "scene_objects")))
-    for t in tolerances:
+    for t in _names(tolerances, "tolerances"):
         if t not in TOLERANCES:
             raise InvalidArgument(f"tolerances must be among {', '.join(TOLERANCES)}, got {t!r:.30}")
     if not tasks and not scenes:
@@ -357,6 +364,8 @@ def run_bench(trials, policies, out: Path | None = None, workers: int = 2, max_p
     robot) runs with one worker.
     """
     policies, workers, max_pushes = check_run_args(policies, workers, max_pushes, pushnet)
+    if isinstance(trials, (str, bytes)) or not all(isinstance(t, Trial) for t in trials):
+        raise InvalidArgumentType("trials must be a list of Trial (from make_trials)")
     if world is not None:
         from .worlds import load_factory
 

@@ -9,7 +9,9 @@ One process writes a file at a time: the writer holds an ``flock`` on it,
 which the kernel drops when the writer ends, however it ends. A run the
 next writer finds still "running" was therefore killed, and is marked
 "aborted". Before writing, SQLite's quick check must pass: a damaged file
-is refused and left as it was. Reading never changes the file and works in
+is refused and left as it was (so is a file whose samples table has other
+columns, or that holds triggers). Reading never changes the file (SQLite may
+leave its empty -wal and -shm index files beside it) and works in
 a read-only folder.
 
 Schema (version 1):
@@ -172,7 +174,7 @@ class Dataset:
                                f"(SQLite keeps its write-ahead log {path.name}-wal beside the file)")
         lock_fd, locked = _lock_writer(path)
         try:
-            conn, have = _open_checked(path, "refusing to write to it (the file is left as it was)")
+            conn, have = _open_checked(path, "refusing to write to it (the file is left as it was)", writing=True)
             conn.close()
             if spec is not None and have.fingerprint() != spec.fingerprint():
                 what = f"object {have.name!r}" if have.name != spec.name else f"a different spec of {have.name!r}"
@@ -418,7 +420,7 @@ def _copy_new(src: Path, dst: Path):
         os.fsync(out.fileno())
 
 
-def _open_checked(path: Path, action: str) -> tuple[sqlite3.Connection, ObjectSpec]:
+def _open_checked(path: Path, action: str, writing: bool = False) -> tuple[sqlite3.Connection, ObjectSpec]:
     """A read-only connection to a checked pokeplan dataset and its object spec.
 
     Checks: an SQLite header, SQLite's quick check (``action`` says what a
@@ -453,11 +455,14 @@ def _open_checked(path: Path, action: str) -> tuple[sqlite3.Connection, ObjectSp
         if missing:
             raise DatasetError(f"{path} is not a pokeplan dataset (no table {missing[0]})")
         cols = [r[1] for r in conn.execute("PRAGMA table_info(samples)")]
-        if cols != ["id", *_NAMES]:
-            odd = sorted(set(cols) ^ {"id", *_NAMES}) or ["their order"]
-            raise DatasetError(f"{path} is not a pokeplan dataset (its samples table differs in {', '.join(odd)[:80]})")
+        missing_cols = sorted({"id", *_NAMES} - set(cols))
+        if missing_cols:
+            raise DatasetError(f"{path} is not a pokeplan dataset (its samples table has no column "
+                               f"{', '.join(missing_cols)[:80]})")
+        if writing and cols != ["id", *_NAMES]:  # a reader takes the columns it knows; a writer needs exactly them
+            raise DatasetError(f"{path} has a samples table with other columns than pokeplan's; refusing to write to it")
         triggers = [r[0] for r in conn.execute("SELECT name FROM sqlite_master WHERE type = 'trigger'")]
-        if triggers:
+        if writing and triggers:
             raise DatasetError(f"{path} is not a pokeplan dataset (it holds triggers: {', '.join(triggers)[:60]}); "
                                "refusing to write to it")
         row = conn.execute("SELECT version FROM schema").fetchone()

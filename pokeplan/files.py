@@ -37,6 +37,8 @@ def same_file(a, b) -> bool:
 def is_sqlite_file(path) -> bool:
     """True when ``path`` is an existing file that starts with SQLite's header."""
     try:
+        if not os.path.isfile(path):  # a pipe or a device would block or never end
+            return False
         with open(path, "rb") as fh:
             return fh.read(16) == _SQLITE_MAGIC
     except OSError:
@@ -65,11 +67,11 @@ def check_output(path, inputs: Iterable = (), name: str = "out", allow_sqlite: b
     return path
 
 
-def safe_slug(name: str) -> str:
+def safe_slug(name: str, default: str = "object") -> str:
     """``name`` as a safe file-name stem: letters, digits and ``_.+-`` only, no leading dot,
-    at most 64 characters (``"../../x"`` becomes ``"x"``)."""
+    at most 64 characters (``"../../x"`` becomes ``"x"``); ``default`` when nothing is left."""
     slug = _SLUG_RE.sub("_", str(name)).strip("._-")[:64]
-    return slug or "object"
+    return slug or default
 
 
 def atomic_write(path, write: Callable, text: bool = False, error: type[PokeplanError] = PokeplanError,
@@ -99,12 +101,11 @@ def atomic_write(path, write: Callable, text: bool = False, error: type[Pokeplan
             write(fh)
         os.replace(tmp, path)
     except BaseException as exc:
-        try:
-            tmp.unlink(missing_ok=True)
-            for d in made:
-                d.rmdir()
-        except OSError:
-            pass
+        for undo in [lambda: tmp.unlink(missing_ok=True), *[(lambda d=d: d.rmdir()) for d in made]]:
+            try:
+                undo()
+            except OSError:
+                pass
         if isinstance(exc, OSError):
             raise error(f"cannot write {label}: {exc.strerror or exc}") from None
         raise

@@ -297,9 +297,13 @@ class ForwardModel:
         from safetensors.numpy import load as st_load
 
         path = Path(path)
-        if path.is_dir():
+        try:
+            is_dir, is_file = path.is_dir(), path.is_file()
+        except OSError as exc:  # the OS refuses the name (too long, ...)
+            raise ModelError(f"cannot read model file {path}: {exc.strerror}") from None
+        if is_dir:
             raise ModelError(f"{path} is a directory, not a model file")
-        if not path.is_file():
+        if not is_file:
             raise ModelError(f"model file {path} does not exist")
         try:
             if path.stat().st_size > MAX_MODEL_BYTES:
@@ -365,7 +369,11 @@ def check_model_output(path, inputs=()) -> Path:
 
 
 def check_same_object(model: "ForwardModel", spec, force: bool = False, what: str = "the model") -> None:
-    """Raise ModelError unless ``model`` was trained for object ``spec`` (or ``force``)."""
+    """Raise ModelError unless ``model`` was trained for object ``spec`` (a spec, name or TOML path)
+    (or ``force``)."""
+    from .objects import load_object
+
+    model, spec = load_model(model), load_object(spec)
     if force or json.dumps(model.object_spec, sort_keys=True) == spec.fingerprint():
         return
     other = f"object {spec.name!r}" if spec.name != model.object_name else f"a different spec of {spec.name!r}"
@@ -375,6 +383,8 @@ def check_same_object(model: "ForwardModel", spec, force: bool = False, what: st
 
 def _checked_features(features) -> np.ndarray:
     """Features as a float (N, 5) array; InvalidArgument(Type) for another shape or a NaN / inf."""
+    if np.iscomplexobj(features):
+        raise InvalidArgumentType("features must be real numbers, not complex")
     try:
         f = np.asarray(features, dtype=float)
     except (TypeError, ValueError):
@@ -435,7 +445,11 @@ def load_model(name_or_path) -> ForwardModel:
         raise InvalidArgumentType(f"a model must be a ForwardModel, a shipped name or a .safetensors path, got "
                                   f"{type(name_or_path).__name__} {name_or_path!r:.40}")
     p = Path(str(name_or_path))
-    if p.suffix == ".safetensors" or p.exists() or os.sep in str(name_or_path):
+    try:
+        exists = p.exists()
+    except OSError:
+        exists = False
+    if p.suffix == ".safetensors" or exists or os.sep in str(name_or_path):
         return ForwardModel.load(p)
     shipped = default_models_dir() / f"{name_or_path}.safetensors"
     if not shipped.is_file():
@@ -447,10 +461,20 @@ def load_model(name_or_path) -> ForwardModel:
 
 # --- training --------------------------------------------------------------------------------------
 def _as_float_arrays(*arrays):
+    if any(np.iscomplexobj(a) for a in arrays):
+        raise InvalidArgumentType("features and targets must be arrays of real numbers, not complex")
     try:
         return tuple(np.asarray(a, dtype=float) for a in arrays)
     except (TypeError, ValueError):
         raise InvalidArgumentType("features and targets must be arrays of numbers") from None
+
+
+def _check_object_ids(object_ids):
+    if object_ids is None:
+        return
+    if isinstance(object_ids, str) or not hasattr(object_ids, "__iter__") \
+            or not all(isinstance(i, str) for i in object_ids):
+        raise InvalidArgumentType("object_ids must be a list of object names (str) or None")
 
 
 def check_training_data(features, targets, object_ids=None, min_samples: int = MIN_SAMPLES) -> None:
@@ -591,6 +615,9 @@ def fit(features, targets, config: ModelConfig | None = None, seed: int = 0, obj
         raise InvalidArgumentType(f"config must be a ModelConfig, got {type(config).__name__}")
     config.check_trainable()
     seed = validate_seed(seed)
+    if progress is not None and not callable(progress):
+        raise InvalidArgumentType(f"progress must be a callable or None, got {type(progress).__name__}")
+    _check_object_ids(object_ids)
     features, targets = _as_float_arrays(features, targets)
     check_training_data(features, targets, object_ids)
     t0 = time.perf_counter()
@@ -690,7 +717,13 @@ def search(features, targets, n_trials: int, seed: int = 0, base: ModelConfig | 
 
     n_trials = integer(n_trials, "n_trials", 1, 10_000)
     seed = validate_seed(seed)
-    base = (base or ModelConfig()).check_trainable()
+    base = base or ModelConfig()
+    if not isinstance(base, ModelConfig):
+        raise InvalidArgumentType(f"base must be a ModelConfig, got {type(base).__name__}")
+    base.check_trainable()
+    _check_object_ids(object_ids)
+    if on_trial is not None and not callable(on_trial):
+        raise InvalidArgumentType(f"on_trial must be a callable or None, got {type(on_trial).__name__}")
     check_training_data(features, targets, object_ids)
     space = {
         "width": hp.choice("width", [32, 64, 100, 128, 256]),

@@ -63,6 +63,21 @@ MAX_FRICTION = 5.0
 NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+-]{0,63}")
 
 
+def _exists(path: Path) -> bool:
+    """Path.exists, False where the OS refuses the name (too long, ...)."""
+    try:
+        return path.exists()
+    except OSError:
+        return False
+
+
+def _is_file(path: Path) -> bool:
+    try:
+        return path.is_file()
+    except OSError:
+        return False
+
+
 def _is_finite_number(v) -> bool:
     return isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v)
 
@@ -77,7 +92,11 @@ class Contour:
     """
 
     def __init__(self, vertices):
-        v = _convex_ccw(np.asarray(vertices, dtype=float))
+        try:
+            v = np.asarray(vertices, dtype=float)
+        except (TypeError, ValueError):
+            raise ObjectSpecError("a contour needs at least 3 finite (x, y) points") from None
+        v = _convex_ccw(v)
         self.vertices = v  # (M, 2)
         edges = np.roll(v, -1, axis=0) - v
         self.edge_lengths = np.hypot(edges[:, 0], edges[:, 1])  # (M,)
@@ -149,6 +168,8 @@ class Contour:
 
 
 def _convex_ccw(v: np.ndarray) -> np.ndarray:
+    if v.dtype.kind not in "iuf":
+        raise ObjectSpecError("a contour needs at least 3 finite (x, y) points")
     if v.ndim != 2 or v.shape[1] != 2 or len(v) < 3 or not np.all(np.isfinite(v)):
         raise ObjectSpecError("a contour needs at least 3 finite (x, y) points")
     # drop repeated points (including a closing copy of the first)
@@ -296,6 +317,8 @@ class ObjectSpec:
         # printable name is kept; a name becomes a file name only through pokeplan.files.safe_slug
         if not isinstance(self.name, str) or not 0 < len(self.name) <= 200 or not self.name.isprintable():
             raise ObjectSpecError(f"object name must be 1-200 printable characters, got {self.name!r:.70}")
+        if self.shape not in ("box", "polygon", "mesh"):
+            raise ObjectSpecError(f"object {self.name!r}: shape must be box, polygon or mesh, got {self.shape!r:.30}")
         if not isinstance(self.contour, Contour):
             raise InvalidArgumentType(f"contour must be a Contour, got {type(self.contour).__name__}")
         for key, value in (("height", self.height), ("mass", self.mass), ("friction", self.friction)):
@@ -463,8 +486,8 @@ def load_object(name_or_path) -> ObjectSpec:
                                   f"{type(name_or_path).__name__}")
     text_name = str(name_or_path)
     path = Path(text_name)
-    if path.suffix == ".toml" or path.exists():
-        if not path.is_file():
+    if path.suffix == ".toml" or _exists(path):
+        if not _is_file(path):
             raise ObjectSpecError(f"object file {text_name} does not exist")
         return _spec_from_toml(read_text(path, "object file", ObjectSpecError), str(path), base=path.parent)
     if text_name not in builtin_object_names():
@@ -494,7 +517,9 @@ def _spec_from_data(data: dict, where: str, base: Path | None) -> ObjectSpec:
     if unknown:
         raise ObjectSpecError(f"{where}: unknown field(s) {', '.join(sorted(unknown))} for a {shape}")
     name = data["name"] if "name" in data else safe_slug(Path(where).stem if base is not None
-                                                         else where.split(":")[-1])
+                                                         else where.split(":")[-1], default="")
+    if name == "":
+        raise ObjectSpecError(f"{where}: its file name makes no safe object name; give one (name = \"my_part\")")
     if not isinstance(data.get("description", ""), str):
         raise ObjectSpecError(f"{where}: 'description' must be a string")
     if not isinstance(name, str) or not NAME_RE.fullmatch(name):

@@ -83,7 +83,8 @@ class Obstacle:
 
     @classmethod
     def box(cls, center, size, yaw: float = 0.0, height: float = 0.1, name: str = "box") -> "Obstacle":
-        sx, sy = float(size[0]), float(size[1])
+        center, (sx, sy) = _point(center, "center", name), _point(size, "size", name)
+        yaw, height = _real(yaw, "yaw", name), _real(height, "height", name)
         if sx <= 0 or sy <= 0 or height <= 0:
             raise SceneError(f"obstacle {name!r}: box size and height must be positive")
         corners = np.array([[-sx / 2, -sy / 2], [sx / 2, -sy / 2], [sx / 2, sy / 2], [-sx / 2, sy / 2]])
@@ -92,6 +93,8 @@ class Obstacle:
 
     @classmethod
     def cylinder(cls, center, radius: float, height: float = 0.1, name: str = "cylinder") -> "Obstacle":
+        center = _point(center, "center", name)
+        radius, height = _real(radius, "radius", name), _real(height, "height", name)
         if radius <= 0 or height <= 0:
             raise SceneError(f"obstacle {name!r}: cylinder radius and height must be positive")
         a = np.linspace(0, 2 * np.pi, 32, endpoint=False)
@@ -100,6 +103,7 @@ class Obstacle:
 
     @classmethod
     def polygon(cls, points, height: float = 0.1, name: str = "polygon", kind: str = "polygon") -> "Obstacle":
+        height = _real(height, "height", name)
         if height <= 0:
             raise SceneError(f"obstacle {name!r}: height must be positive")
         try:
@@ -217,13 +221,17 @@ def load_scene(path=None) -> Scene:
     if not isinstance(path, (str, Path)):
         raise InvalidArgumentType(f"scene must be a Scene, a built-in name or a .toml path, got {type(path).__name__}")
     name = str(path)
-    if not name.endswith(".toml") and not Path(name).exists() and name in builtin_scene_names():
+    try:
+        exists, is_file = Path(name).exists(), Path(name).is_file()
+    except OSError as exc:  # the OS refuses the name (too long, ...)
+        raise SceneError(f"cannot read scene file {name}: {exc.strerror}") from None
+    if not name.endswith(".toml") and not exists and name in builtin_scene_names():
         from importlib import resources
 
         text = resources.files("pokeplan").joinpath("builtin_scenes", name + ".toml").read_text()
         return scene_from_toml(text, f"builtin:{name}")
     path = Path(path)
-    if not path.is_file():
+    if not is_file:
         raise SceneError(f"scene file {path} does not exist (built-ins: {', '.join(builtin_scene_names())})")
     text = read_text(path, "scene file", SceneError)
     return scene_from_toml(text, str(path), base=path.parent)
@@ -332,6 +340,19 @@ def _mesh_obstacle(ob, i, name, height, base, fail) -> Obstacle:
     pts = se2.transform_points(np.array([center[0], center[1], float(ob.get("yaw", 0.0))]), verts[hull.vertices, :2])
     h = float(ob.get("height", max(float(np.ptp(verts[:, 2])), 1e-3)))
     return Obstacle.polygon(pts, h, name, kind="mesh")
+
+
+def _real(v, what: str, name) -> float:
+    """A finite real number for an obstacle's field, else SceneError naming it."""
+    if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not math.isfinite(v):
+        raise SceneError(f"obstacle {name!r}: {what} must be a finite number, got {v!r:.30}")
+    return float(v)
+
+
+def _point(v, what: str, name) -> tuple[float, float]:
+    if isinstance(v, (str, bytes)) or not hasattr(v, "__len__") or len(v) != 2:
+        raise SceneError(f"obstacle {name!r}: {what} must be two numbers (m), got {v!r:.30}")
+    return _real(v[0], what, name), _real(v[1], what, name)
 
 
 def _is_number(v) -> bool:

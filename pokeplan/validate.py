@@ -71,7 +71,8 @@ def pose(value, name: str) -> np.ndarray:
 
     |theta| above ``MAX_POSE_ANGLE`` is refused: such an angle is a unit mistake.
     """
-    if isinstance(value, (str, bytes)) or not hasattr(value, "__len__"):
+    if isinstance(value, (str, bytes)) or not hasattr(value, "__len__") \
+            or any(isinstance(v, (bool, np.bool_)) for v in value):
         raise InvalidArgumentType(f"{name} must be a pose (x, y, theta) of three numbers, got "
                                   f"{type(value).__name__} {value!r:.40}")
     try:

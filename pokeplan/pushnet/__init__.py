@@ -26,12 +26,13 @@ else raises :class:`CheckpointError` with a one-line message.
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import PokeplanError
+from ..errors import InvalidArgument, InvalidArgumentType, PokeplanError
 from ..files import atomic_write, check_output
 from .checkpoint import CheckpointError, UnsafeCheckpoint, read_legacy_checkpoint
 
@@ -57,8 +58,9 @@ class ScoreResult:
         (None for Push-Net-nomem, which has no memory)."""
         if self._h is None:
             return None
-        if not 0 <= i < len(self.sim):
-            raise IndexError(f"candidate {i} out of range 0..{len(self.sim) - 1}")
+        from ..validate import integer
+
+        i = integer(i, "i", 0, len(self.sim) - 1)
         return (self._h[:, i:i + 1].clone(), self._c[:, i:i + 1].clone())
 
 
@@ -138,9 +140,17 @@ class PushNet:
         import torch
 
         cur, goal = _check_mask(mask_current, "mask_current"), _check_mask(mask_goal, "mask_goal")
-        a = np.asarray(actions, dtype=np.float32)
+        try:
+            a = np.asarray(actions, dtype=np.float32)
+        except (TypeError, ValueError):
+            raise InvalidArgumentType("actions must be an (N, 4) array of pixel coordinates") from None
         if a.ndim != 2 or a.shape[1] != 4 or len(a) == 0:
-            raise PokeplanError(f"actions must have shape (N, 4) with N >= 1, got {a.shape}")
+            raise InvalidArgument(f"actions must have shape (N, 4) with N >= 1, got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise InvalidArgument("actions must be finite pixel coordinates")
+        if state is not None and not (isinstance(state, (tuple, list)) and len(state) == 2
+                                      and all(isinstance(t, torch.Tensor) and t.shape[-1] == 80 for t in state)):
+            raise InvalidArgumentType("state must be None or the (h, c) pair a previous score's state_after gave")
         with torch.inference_mode():
             sim, com, st = self.module(torch.from_numpy(cur)[None, None], torch.from_numpy(goal)[None, None],
                                        torch.from_numpy(a), state)
@@ -161,19 +171,33 @@ class PushNet:
 
 
 def _check_mask(mask, name) -> np.ndarray:
+    """A (106, 128) mask of numbers in [0, 255] (uint8 0/255 as rendered), scaled to [0, 1]."""
     m = np.asarray(mask)
     if m.shape != MASK_SHAPE:
-        raise PokeplanError(f"{name} must be a {MASK_SHAPE[0]} x {MASK_SHAPE[1]} array (rows x columns), "
-                            f"got shape {m.shape}")
-    return (m.astype(np.float32) / 255.0).astype(np.float32)
+        raise InvalidArgument(f"{name} must be a {MASK_SHAPE[0]} x {MASK_SHAPE[1]} array (rows x columns), "
+                              f"got shape {m.shape}")
+    if m.dtype.kind not in "uif":
+        raise InvalidArgumentType(f"{name} must hold numbers 0..255 (uint8), got dtype {m.dtype}")
+    m = m.astype(np.float32)
+    if not np.all(np.isfinite(m)) or m.min() < 0 or m.max() > 255:
+        raise InvalidArgument(f"{name} must hold values 0..255 (0 background, 255 object)")
+    return (m / 255.0).astype(np.float32)
 
 
 def load(path) -> PushNet:
     """A Push-Net from a published checkpoint (.pth.tar, read safely) or a converted .safetensors file."""
+    if isinstance(path, PushNet):
+        return path
+    if not isinstance(path, (str, os.PathLike)) or not str(path):
+        raise InvalidArgumentType(f"path must be a Push-Net file path, got {type(path).__name__} {path!r:.40}")
     path = Path(path)
-    if path.is_dir():
+    try:
+        is_dir, is_file = path.is_dir(), path.is_file()
+    except OSError as exc:
+        raise PokeplanError(f"cannot read Push-Net file {path}: {exc.strerror}") from None
+    if is_dir:
         raise PokeplanError(f"{path} is a directory, not a Push-Net file")
-    if not path.is_file():
+    if not is_file:
         raise PokeplanError(f"Push-Net file {path} does not exist")
     with open(path, "rb") as fh:
         head = fh.read(2)
