@@ -95,7 +95,7 @@ class Contour:
         try:
             v = np.asarray(vertices, dtype=float)
         except (TypeError, ValueError):
-            raise ObjectSpecError("a contour needs at least 3 finite (x, y) points") from None
+            raise ObjectSpecError("vertices must be at least 3 finite (x, y) points of a contour") from None
         v = _convex_ccw(v)
         self.vertices = v  # (M, 2)
         edges = np.roll(v, -1, axis=0) - v
@@ -169,9 +169,9 @@ class Contour:
 
 def _convex_ccw(v: np.ndarray) -> np.ndarray:
     if v.dtype.kind not in "iuf":
-        raise ObjectSpecError("a contour needs at least 3 finite (x, y) points")
+        raise ObjectSpecError("vertices must be at least 3 finite (x, y) points of a contour")
     if v.ndim != 2 or v.shape[1] != 2 or len(v) < 3 or not np.all(np.isfinite(v)):
-        raise ObjectSpecError("a contour needs at least 3 finite (x, y) points")
+        raise ObjectSpecError("vertices must be at least 3 finite (x, y) points of a contour")
     # drop repeated points (including a closing copy of the first)
     keep = np.hypot(*(np.roll(v, -1, axis=0) - v).T) > 1e-9
     v = v[keep]

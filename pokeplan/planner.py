@@ -78,6 +78,18 @@ def _seed_ompl_once(ou, seed: int):
         _OMPL_SEEDED.append(int(seed))
 
 
+def _scores(ranked, k: int) -> np.ndarray:
+    """A scorer's answer as (k,) finite floats, or PlanningError saying what it returned."""
+    try:
+        s = np.asarray(ranked, dtype=float)
+    except (TypeError, ValueError):
+        raise PlanningError(f"the scorer's rank() returned {type(ranked).__name__}, not {k} numbers") from None
+    if s.shape != (k,) or not np.all(np.isfinite(s)):
+        raise PlanningError(f"the scorer's rank() must return {k} finite numbers (one per candidate), got shape "
+                            f"{s.shape}")
+    return s
+
+
 # --- goal ---------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class GoalRegion:
@@ -316,7 +328,7 @@ def _make_kayser_class(ob, oc):
             cand[:, 0] = np.minimum(cand[:, 0], np.nextafter(1.0, 0.0))
             nxt = pr.successors(pose, cand)
             if o.scorer is not None:
-                score = np.asarray(o.scorer.rank(pose, target, cand), float)
+                score = _scores(o.scorer.rank(pose, target, cand), o.k)
             else:
                 score = se2.distance(nxt, target, o.orientation_weight)
             s_in = self.controls[node, 0]

@@ -107,7 +107,7 @@ class Obstacle:
         if height <= 0:
             raise SceneError(f"obstacle {name!r}: height must be positive")
         try:
-            contour = Contour(np.asarray(points, dtype=float))
+            contour = Contour(points)
         except PokeplanError as exc:
             raise SceneError(f"obstacle {name!r}: {exc}") from None
         c = contour.vertices.mean(axis=0)

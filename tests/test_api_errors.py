@@ -136,3 +136,38 @@ def test_explore_and_dataset_take_names_and_refuse_non_paths(tmp_path):
         with pytest.raises(InvalidArgumentType, match=match):
             call()
     assert sorted(p.name for p in tmp_path.iterdir() if p.suffix == ".sqlite") == ["d.sqlite"]
+
+
+def test_exploration_that_cannot_progress_is_refused_or_stops(tmp_path):
+    from pokeplan.explore import ExploreConfig, SafeZone
+    from pokeplan.worlds import PushWorld, WorldConfig
+
+    with pytest.raises(InvalidArgument, match="zone.centre .* lies off the table"):
+        ExploreConfig(zone=SafeZone(centre=(5.0, 0.0)))
+    with pytest.raises(InvalidArgument, match="d_min must be >= 0.001 m"):
+        from pokeplan.objects import PushBounds
+
+        PushBounds(d_min=1e-9, d_max=1e-9)
+    with pytest.raises(InvalidArgument, match="table_x must be"):
+        WorldConfig(table_x=(0.5, -0.5))
+    with PushWorld("box_uniform") as w:
+        with pytest.raises(InvalidArgument, match="0 < d <= 1 m"):
+            w.push((0.5, 0.0, 1e9))
+
+
+def test_cli_messages_stay_on_one_line_and_pipes_are_never_read(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    res = subprocess.run([sys.executable, "-m", "pokeplan.cli", "dataset", "info", str(tmp_path / "no\nsuch.sqlite")],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2 and res.stderr.count("\n") == 1 and "no\\nsuch" in res.stderr
+    os.mkfifo(tmp_path / "s.npz")
+    (tmp_path / "b").mkdir()
+    os.mkfifo(tmp_path / "b" / "rows.jsonl")
+    for args in (["pushnet", "train", str(tmp_path / "s.npz"), "--out", str(tmp_path / "o.safetensors")],
+                 ["bench", "--tasks", "reposition", "--objects", "box_uniform", "--policies", "grp", "--trials", "1",
+                  "--workers", "1", "--out", str(tmp_path / "b")]):
+        res = subprocess.run([sys.executable, "-m", "pokeplan.cli", *args], capture_output=True, text=True, timeout=120)
+        assert res.returncode == 2 and "not a regular file" in res.stderr, res.stderr

@@ -88,6 +88,20 @@ def _text_in_numeric(path: Path):
     con.close()
 
 
+def _sql(*statements):
+    def run(path: Path):
+        import sqlite3
+
+        con = sqlite3.connect(path)
+        for st in statements:
+            con.execute(st)
+        con.commit()
+        con.close()
+    return run
+
+
+LONG = "a" * 300  # longer than a file name may be (255 bytes)
+
 # (id, files: {name: text | bytes | callable(folder)}, argv with {d} for the folder and {data} / {model})
 CASES = [
     # --- arguments -------------------------------------------------------------------------------
@@ -254,6 +268,36 @@ CASES = [
     ("dataset-damaged-explore", {"@data": _damage}, "explore --samples 70 --workers 1 --out {data}"),
     ("dataset-other-object", {}, "explore --object triangle --samples 70 --workers 1 --out {data}"),
     ("evaluate-other-object", {}, "evaluate triangle {data}"),
+    # --- a second, fresh table's siblings --------------------------------------------------------
+    ("path-too-long-object", {}, f"objects {{d}}/{LONG}.toml"),
+    ("path-too-long-model", {}, f"plan --goal 0.3,0.1,0 --model {{d}}/{LONG}.safetensors"),
+    ("path-too-long-dataset", {}, f"dataset info {{d}}/{LONG}.sqlite"),
+    ("path-too-long-in-a-new-folder", {}, f"dataset export {{data}} --csv {{d}}/newdir/sub/{LONG}.csv"),
+    ("export-under-a-file", {}, "dataset export {data} --csv {data}/o.csv"),
+    ("explore-nanometre-pushes", {}, "explore --d-min 1e-9 --d-max 1e-9 --samples 3 --workers 1 --out {d}/x.sqlite"),
+    ("explore-into-a-dataset-with-a-trigger", {"@data": _sql(
+        "CREATE TRIGGER t BEFORE INSERT ON samples BEGIN SELECT RAISE(ABORT, 'nope'); END")},
+     "explore --samples 70 --workers 1 --out {data}"),
+    ("explore-into-a-dataset-without-a-column", {"@data": _sql("ALTER TABLE samples DROP COLUMN dgamma")},
+     "explore --samples 70 --workers 1 --out {data}"),
+    ("dataset-schema-negative", {"@data": _sql("UPDATE schema SET version = -1")}, "dataset info {data}"),
+    ("fit-plot-unknown-format", {}, "fit {data} --out {d}/m.safetensors --plot {d}/p.xyz --epochs 2"),
+    ("explore-plot-unknown-format", {}, "explore --samples 2 --workers 1 --out {d}/x.sqlite --plot {d}/p.xyz"),
+    ("fit-huge-values", {"@data": _sql("UPDATE samples SET dx = 1.7e308 WHERE id < 40")},
+     "fit {data} --out {d}/m.safetensors --epochs 2"),
+    ("model-format-negative", {"m.safetensors": lambda d: _model_file(d / "m.safetensors",
+                                                                      _meta_with(format_version=-7))},
+     "plan --goal 0.3,0.1,0 --model {d}/m.safetensors"),
+    ("model-zero-out-scale", {"m.safetensors": lambda d: _model_file(
+        d / "m.safetensors", _shipped_meta(), {"out_scale": np.zeros(3)})}, "plan --goal 0.3,0.1,0 --model {d}/m.safetensors"),
+    ("object-tiny-mass", {"o.toml": BOX.replace("mass = 0.4", "mass = 1e-300")}, "objects {d}/o.toml"),
+    ("object-name-false", {"o.toml": BOX + "name = false\n"}, "objects {d}/o.toml"),
+    ("object-description-a-list", {"o.toml": BOX + "description = [[1, 2]]\n"}, "objects {d}/o.toml"),
+    ("object-unicode-file-name", {"ö.toml": BOX}, "explore --object {d}/ö.toml --samples 2 --workers 1"),
+    ("scene-huge-yaw", {"s.toml": "[[obstacles]]\ntype = 'box'\ncenter = [0.3, 0.3]\nsize = [0.05, 0.05]\nyaw = 1e300\n"},
+     "plan --goal 0.1,0.1,0 --scene {d}/s.toml"),
+    ("bench-rows-a-link", {"b/rows.jsonl": lambda d: ((d / "b").mkdir(), (d / "b" / "rows.jsonl").symlink_to(d / "box.safetensors"))},
+     "bench --tasks reposition --objects box_uniform --policies grp --trials 1 --workers 1 --out {d}/b"),
 ]
 
 
@@ -303,7 +347,7 @@ def test_the_table_covers_every_command():
     for cmd in ("explore", "plan", "run", "bench", "fit", "evaluate", "objects", "dataset info", "dataset export",
                 "dataset plot", "pushnet import", "pushnet collect", "pushnet train", "pushnet evaluate"):
         assert cmd in commands, cmd
-    assert len(CASES) >= 100
+    assert len(CASES) >= 140
 
 
 @pytest.mark.parametrize("argv", [

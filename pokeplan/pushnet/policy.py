@@ -90,7 +90,12 @@ class PushNetScorer:
     """Ranks candidate controls by Push-Net's SIM towards a target (lower is better)."""
 
     def __init__(self, net, spec: ObjectSpec, scale: float = 0.003):
-        self.net, self.spec, self.scale = net, spec, scale
+        from ..objects import load_object
+        from ..validate import number
+        from . import load
+
+        self.net, self.spec = load(net), load_object(spec)
+        self.scale = number(scale, "scale", 0.0005, 0.05, unit="m per pixel")
         self.state = None
 
     def rank(self, pose, target, controls) -> np.ndarray:
