@@ -113,10 +113,11 @@ def simulate_run(goal, start=(0.0, 0.0, 0.0), object_name: str | None = None, mo
                  plan_tolerance: tuple[float, float] | None = None,
                  options: ExecutionOptions | None = None, gui: bool = False,
                  on_frame: Callable[[np.ndarray], None] | None = None, planner_options: dict | None = None,
-                 pushnet=None, world=None) -> RunRecord:
+                 pushnet=None, world=None, realism=None) -> RunRecord:
     """One closed-loop run in a world made by the factory ``world`` (default: PyBullet; see
     :mod:`pokeplan.worlds`). The object is reset to ``start``; a world that cannot reset (a
-    robot) starts where the object is.
+    robot) starts where the object is. ``realism``: a :class:`pokeplan.worlds.realism.Realism`
+    (noise and randomisation, seeded by ``seed``) applied to that world.
 
     Args:
         goal, start: world poses (3,). object_name: the simulated object (default: the model's).
@@ -168,7 +169,12 @@ def simulate_run(goal, start=(0.0, 0.0, 0.0), object_name: str | None = None, mo
         raise PokeplanError(f"the start pose {tuple(round(float(v), 3) for v in start)} is invalid in the "
                             f"simulated world: {why}")
     pt = plan_tolerance or (0.02, 0.1)
-    factory = load_factory(world)
+    if realism is not None:
+        from .worlds.realism import Realism
+
+        if not isinstance(realism, Realism):
+            raise InvalidArgumentType(f"realism must be a Realism or None, got {type(realism).__name__}")
+    factory = realism.factory(world) if realism is not None and realism.active else load_factory(world)
     w = check_world(factory(spec, scene, seed, gui))
     try:
         try:
@@ -288,7 +294,7 @@ def check_bench_object(obj: str) -> None:
 
 def run_trial(args) -> dict:
     """Run one (trial, policy) pair; returns a JSON-able row."""
-    trial, policy, max_pushes, pushnet, world = args
+    trial, policy, max_pushes, pushnet, world, realism = args
     if "pushnet" in policy:
         import torch
 
@@ -305,7 +311,8 @@ def run_trial(args) -> dict:
         rec = simulate_run(trial.goal, trial.start, obj, model, scene, policy, task, seed=trial.index,
                            success_tolerance=_success_tolerance(task, tol),
                            plan_tolerance=_planner_tolerance(task, tol),
-                           options=ExecutionOptions(max_pushes=max_pushes), pushnet=pushnet, world=world)
+                           options=ExecutionOptions(max_pushes=max_pushes), pushnet=pushnet, world=world,
+                           realism=realism)
         row = {"success": rec.success, "reason": rec.reason, "pushes": rec.num_pushes, "replans": rec.num_replans,
                "time_s": rec.time_s, "final_pose": rec.final_pose.tolist()}
     except PokeplanError as exc:
@@ -355,7 +362,8 @@ def read_rows(path) -> list[dict]:
 
 
 def run_bench(trials, policies, out: Path | None = None, workers: int = 2, max_pushes: int = 25,
-              progress: Callable[[dict], None] | None = None, pushnet=None, world=None) -> list[dict]:
+              progress: Callable[[dict], None] | None = None, pushnet=None, world=None,
+              realism=None) -> list[dict]:
     """Run every (trial, policy), in parallel, appending rows to ``out`` (JSON lines).
 
     An existing ``out`` is resumed: rows already there are not run again. ``world``: the
@@ -381,7 +389,7 @@ def run_bench(trials, policies, out: Path | None = None, workers: int = 2, max_p
     if out is not None and Path(out).exists():
         for r in read_rows(out):
             done[(r["key"], r["policy"])] = r
-    jobs = [(t, p, max_pushes, None if pushnet is None else str(pushnet), world)
+    jobs = [(t, p, max_pushes, None if pushnet is None else str(pushnet), world, realism)
             for t in trials for p in policies if (t.key, p) not in done]
     rows = [done[(t.key, p)] for t in trials for p in policies if (t.key, p) in done]
     try:

@@ -549,13 +549,18 @@ def plan(goal, start, model_name, scene, planner_name, time_limit, max_iteration
 @click.option("--plot", type=click.Path(dir_okay=False), default=None, help="Executed over planned (PNG).")
 @click.option("--gui", is_flag=True, help="Show PyBullet's window.")
 @click.option("--record", type=click.Path(dir_okay=False), default=None, help="Save a GIF from PyBullet's camera.")
+@click.option("--noise", multiple=True, metavar="obs=SXY,STH|exec=LAT,DIR[,SCALE]",
+              help="Observation or execution noise (m, rad), repeatable, e.g. --noise obs=0.002,0.02.")
+@click.option("--randomize", default=None, metavar="friction=LO:HI,mass=LO:HI,com=R",
+              help="Physical randomisation per trial (PyBullet), e.g. friction=0.7:1.3,com=0.02.")
 @click.option("--world", default=None, metavar="MODULE:FUNCTION",
               help="World factory (MODULE:FUNCTION or FILE.py:FUNCTION) [default: PyBullet].")
 def run_cmd(goal, start, object_name, model_name, scene, policy, scorer, pushnet_path, seed, max_pushes,
             position_threshold, orientation_threshold, position_tolerance, orientation_tolerance, plan_time_limit,
-            as_json, plot, gui, record, world):
+            as_json, plot, gui, record, world, noise, randomize):
     """Push the object to --goal in closed loop (plan, follow, replan on deviation), in PyBullet or any --world."""
     from .bench import policy_name, simulate_run, simulated_object
+    from .worlds.realism import parse_realism
     from .execute import ExecutionOptions
     from .files import check_output
     from .plots import check_plot_path
@@ -576,7 +581,8 @@ def run_cmd(goal, start, object_name, model_name, scene, policy, scorer, pushnet
         check_output(record, inputs, "--record")
     rec = simulate_run(goal_pose, start_pose, object_name, model_name, sc, policy, "both", seed,
                        plan_tolerance=(position_tolerance, orientation_tolerance), options=options, gui=gui,
-                       on_frame=frames.append if frames is not None else None, pushnet=pushnet_path, world=world)
+                       on_frame=frames.append if frames is not None else None, pushnet=pushnet_path, world=world,
+                       realism=parse_realism(noise, randomize))
     if record:
         from .plots import save_gif
 
@@ -616,11 +622,15 @@ def run_cmd(goal, start, object_name, model_name, scene, policy, scorer, pushnet
 @click.option("--out", type=click.Path(file_okay=False), default="results", show_default=True,
               help="Directory for rows.jsonl (resumable) and tables.md.")
 @click.option("--quick", is_flag=True, help="A smoke-test size: 2 trials, two objects.")
+@click.option("--noise", multiple=True, metavar="obs=SXY,STH|exec=LAT,DIR[,SCALE]",
+              help="Observation or execution noise (m, rad), repeatable, e.g. --noise obs=0.002,0.02.")
+@click.option("--randomize", default=None, metavar="friction=LO:HI,mass=LO:HI,com=R",
+              help="Physical randomisation per trial (PyBullet), e.g. friction=0.7:1.3,com=0.02.")
 @click.option("--world", default=None, metavar="MODULE:FUNCTION",
               help="World factory (MODULE:FUNCTION or FILE.py:FUNCTION) [default: PyBullet].")
 @click.option("--json", "as_json", is_flag=True, help="Print all rows as JSON.")
 def bench(tasks, objects, policies, pushnet_path, n_trials, scenes, scene_objects, tight, seed, workers, out, quick,
-          world, as_json):
+          world, noise, randomize, as_json):
     """Push-Net's protocol (Tables I-III) for the Kayser planner and GRP, in PyBullet or any --world."""
     from tqdm import tqdm
 
@@ -633,6 +643,11 @@ def bench(tasks, objects, policies, pushnet_path, n_trials, scenes, scene_object
     scene_list = [s for s in scenes.split(",") if s]
     if quick:
         n_trials, obj_list = 2, obj_list[:2]
+    from .worlds.realism import parse_realism
+
+    realism = parse_realism(noise, randomize)
+    if realism.active:
+        realism.factory(world)  # fail fast: randomisation needs PyBullet
     tols = ("pushnet", "tight") if tight else ("pushnet",)
     trial_list = bm.make_trials(task_list, obj_list, n_trials, seed, tols, scene_list,
                                 [o for o in scene_objects.split(",") if o])
@@ -649,9 +664,11 @@ def bench(tasks, objects, policies, pushnet_path, n_trials, scenes, scene_object
     bar = tqdm(total=len(trial_list) * len(policy_list), desc="bench", unit="run", file=sys.stderr, delay=0.5,
                disable=as_json or None)
     rows = bm.run_bench(trial_list, policy_list, out_dir / "rows.jsonl", workers=workers,
-                        progress=lambda r: bar.update(1), pushnet=pushnet_path, world=world)
+                        progress=lambda r: bar.update(1), pushnet=pushnet_path, world=world, realism=realism)
     bar.close()
-    text = bm.tables(rows)
+    from .worlds import factory_name
+
+    text = (f"Settings: world {factory_name(world)}; {realism.describe()}; seed {seed}.\n\n" + bm.tables(rows))
     atomic_write(out_dir / "tables.md", lambda fh: fh.write(text), text=True, what="tables")
     if as_json:
         click.echo(json.dumps(rows))

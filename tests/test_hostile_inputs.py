@@ -296,6 +296,11 @@ CASES = [
     ("object-unicode-file-name", {"ö.toml": BOX}, "explore --object {d}/ö.toml --samples 2 --workers 1"),
     ("scene-huge-yaw", {"s.toml": "[[obstacles]]\ntype = 'box'\ncenter = [0.3, 0.3]\nsize = [0.05, 0.05]\nyaw = 1e300\n"},
      "plan --goal 0.1,0.1,0 --scene {d}/s.toml"),
+    ("run-noise-words", {}, "run --goal 0.2,0,0 --noise obs=x"),
+    ("run-noise-unknown-kind", {}, "run --goal 0.2,0,0 --noise wind=0.1,0.2"),
+    ("bench-randomize-inverted", {}, "bench --quick --randomize friction=1.3:0.7 --out {d}/b"),
+    ("bench-randomize-another-world", {}, "bench --quick --randomize com=0.02 --world pokeplan.worlds:make_world "
+                                          "--out {d}/b"),
     ("bench-rows-a-link", {"b/rows.jsonl": lambda d: ((d / "b").mkdir(), (d / "b" / "rows.jsonl").symlink_to(d / "box.safetensors"))},
      "bench --tasks reposition --objects box_uniform --policies grp --trials 1 --workers 1 --out {d}/b"),
 ]
