@@ -699,7 +699,9 @@ def pushnet_import(checkpoint, out):
 @click.option("--steps", default=10, show_default=True, type=int, help="Pushes per sequence.")
 @click.option("--out", type=click.Path(dir_okay=False), required=True, help="Sequence file (.npz).")
 @click.option("--seed", default=0, show_default=True, type=int)
-def pushnet_collect(sequences, steps, out, seed):
+@click.option("--world", default=None, metavar="MODULE:FUNCTION",
+              help="World factory (MODULE:FUNCTION or FILE.py:FUNCTION) [default: PyBullet].")
+def pushnet_collect(sequences, steps, out, seed, world):
     """Push random polygon and ellipse prisms (random COM) in PyBullet to train Push-Net."""
     from tqdm import tqdm
 
@@ -707,7 +709,7 @@ def pushnet_collect(sequences, steps, out, seed):
 
     bar = tqdm(total=max(sequences, 0), desc="collect", unit="seq", file=sys.stderr, delay=0.5)
     try:
-        collect(sequences, out, seed=seed, steps=steps, progress=lambda i: bar.update(1))
+        collect(sequences, out, seed=seed, steps=steps, progress=lambda i: bar.update(1), world=world)
     finally:
         bar.close()
     click.echo(f"wrote {out}: {sequences} sequences of {steps} pushes")

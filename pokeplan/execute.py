@@ -154,6 +154,12 @@ class Executor:
         o = planner.options
         self.goal_tolerances = self.options.success_tolerance or (o.position_tolerance, o.orientation_tolerance)
 
+    @classmethod
+    def for_world(cls, planner: Planner, world, options: ExecutionOptions | None = None) -> "Executor":
+        """An executor on any :class:`pokeplan.worlds.World` (its observe and execute)."""
+        w = check_world(world, "world")
+        return cls(planner, w.observe, w.execute, options)
+
     def observe(self) -> np.ndarray:
         """The world's pose, checked: a tracker that returns no pose is a PokeplanError, not a crash."""
         return validate.pose(self._observe_raw(), "observe()")

@@ -105,3 +105,27 @@ def test_bench_runs_on_another_world(tmp_path):
     rows = json.loads(res.stdout)
     assert len(rows) == 2 and all(r["reason"] in ("goal_reached", "budget") for r in rows)
     assert any(r["success"] for r in rows)
+
+
+def test_pushnet_collects_on_another_world(tmp_path):
+    from pokeplan.pushnet.training import _load_data
+
+    res = CliRunner().invoke(main, ["pushnet", "collect", "--sequences", 2, "--steps", 3, "--world", WORLD,
+                                    "--out", tmp_path / "s.npz"])
+    assert res.exit_code == 0, res.output
+    d = _load_data(tmp_path / "s.npz")
+    assert d["poses"].shape == (2, 4, 3) and d["actions"].shape == (2, 3, 4)
+    moved = np.hypot(*np.diff(d["poses"][:, :, :2], axis=1).transpose(2, 0, 1))
+    assert np.all(moved > 0)  # the kinematic world moved every object at every push
+
+
+def test_the_executor_runs_on_a_world_object(kinematic_model):
+    from pokeplan.execute import ExecutionOptions, Executor
+    from pokeplan.planner import Planner
+
+    world = kw.make_world(load_object("box_uniform"))
+    rec = Executor.for_world(Planner(str(kinematic_model)), world, ExecutionOptions(max_pushes=25)).run(
+        (-0.1, 0.12, -0.4), seed=3)
+    assert rec.success and world.pushes == rec.num_pushes
+    with pytest.raises(InvalidArgumentType, match="has no observe, execute, reset, close"):
+        Executor.for_world(Planner(str(kinematic_model)), object())

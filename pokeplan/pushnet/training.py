@@ -76,9 +76,18 @@ def random_object(rng: np.random.Generator, index: int = 0) -> ObjectSpec:
 
 
 def collect(sequences: int, out, seed: int = 0, steps: int = 10, scale: float = 0.003,
-            progress: Callable[[int], None] | None = None) -> dict:
-    """Push random objects for ``sequences`` sequences of ``steps`` pushes; write ``out`` (.npz)."""
-    from ..worlds import ObjectLost, PushWorld
+            progress: Callable[[int], None] | None = None, world=None) -> dict:
+    """Push random objects for ``sequences`` sequences of ``steps`` pushes; write ``out`` (.npz).
+
+    ``world``: a world factory (see :mod:`pokeplan.worlds`), called once per sequence with
+    that sequence's random object; None is PyBullet. A world that cannot reset starts each
+    object where it is and cannot recover a lost one (the collection stops with its error).
+    """
+    import contextlib
+
+    from ..worlds import ObjectLost, PushWorld, ResetUnavailable, check_world, load_factory
+
+    factory = None if world is None else load_factory(world)
 
     sequences = integer(sequences, "sequences", 1, 1_000_000)
     steps = integer(steps, "steps", 1, 1000)
@@ -95,8 +104,17 @@ def collect(sequences: int, out, seed: int = 0, steps: int = 10, scale: float = 
         spec = random_object(rng, i)
         contours[i, :len(spec.contour.vertices)] = spec.contour.vertices
         coms[i] = spec.com_offset
-        with PushWorld(spec, start_pose=(0.0, 0.0, rng.uniform(-np.pi, np.pi))) as world:
-            pose = world.observe()
+        start = (0.0, 0.0, rng.uniform(-np.pi, np.pi))
+        if factory is None:
+            w = PushWorld(spec, start_pose=start)
+        else:
+            w = check_world(factory(spec, None, int(rng.integers(2**31)), False))
+            with contextlib.suppress(ResetUnavailable):
+                w.reset(start)
+        radius = float(getattr(w, "pusher_radius", None) or w.config.pusher_radius)
+        clearance = float(getattr(w, "clearance", None) or w.config.clearance)
+        with contextlib.closing(w) as world:
+            pose = np.asarray(world.observe(), float)
             poses[i, 0] = pose
             for t in range(steps):
                 view = MaskView((float(pose[0]), float(pose[1])), scale)
@@ -107,10 +125,10 @@ def collect(sequences: int, out, seed: int = 0, steps: int = 10, scale: float = 
                     if np.isfinite(c[0]) and c[2] > 1e-3:
                         break
                 try:
-                    world.execute(spec.push_at(pose, c, world.config.pusher_radius, world.config.clearance))
+                    world.execute(spec.push_at(pose, c, radius, clearance))
                 except ObjectLost:  # tipped or lost: put it back where it was and record no motion
                     world.reset(pose)
-                pose = world.observe()
+                pose = np.asarray(world.observe(), float)
                 actions[i, t] = a
                 poses[i, t + 1] = pose
         if progress is not None:
