@@ -79,6 +79,20 @@ class _Group(click.Group):
             ctx.exit(130)
 
 
+def _world_option(f):
+    """``--world``: the world factory of explore, run, bench and pushnet collect."""
+    return click.option("--world", default=None, metavar="MODULE:FUNCTION",
+                        help="World factory (MODULE:FUNCTION or FILE.py:FUNCTION) [default: PyBullet].")(f)
+
+
+def _realism_options(f):
+    """``--noise`` and ``--randomize``: the realism knobs of run and bench."""
+    f = click.option("--randomize", default=None, metavar="friction=LO:HI,mass=LO:HI,com=R",
+                     help="Physical randomisation per trial (PyBullet), e.g. friction=0.7:1.3,com=0.02.")(f)
+    return click.option("--noise", multiple=True, metavar="obs=SXY,STH|exec=LAT,DIR[,SCALE]",
+                        help="Observation or execution noise (m, rad), repeatable, e.g. --noise obs=0.002,0.02.")(f)
+
+
 @click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="pokeplan")
 def main():
@@ -131,8 +145,7 @@ def scenes_cmd(name):
 @click.option("--d-max", default=0.08, show_default=True, type=float, help="Longest push (m).")
 @click.option("--safe-radius", default=0.12, show_default=True, type=float, help="Safe zone radius (m).")
 @click.option("--emergency-radius", default=0.25, show_default=True, type=float, help="Stop radius (m).")
-@click.option("--world", default=None, metavar="MODULE:FUNCTION",
-              help="World factory (MODULE:FUNCTION or FILE.py:FUNCTION) [default: PyBullet].")
+@_world_option
 @click.option("--friction-model", type=click.Choice(["cone", "pyramid"]), default="cone", show_default=True,
               help="Bullet's friction model: cone is nearly isotropic, pyramid depends on world yaw.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
@@ -549,12 +562,8 @@ def plan(goal, start, model_name, scene, planner_name, time_limit, max_iteration
 @click.option("--plot", type=click.Path(dir_okay=False), default=None, help="Executed over planned (PNG).")
 @click.option("--gui", is_flag=True, help="Show PyBullet's window.")
 @click.option("--record", type=click.Path(dir_okay=False), default=None, help="Save a GIF from PyBullet's camera.")
-@click.option("--noise", multiple=True, metavar="obs=SXY,STH|exec=LAT,DIR[,SCALE]",
-              help="Observation or execution noise (m, rad), repeatable, e.g. --noise obs=0.002,0.02.")
-@click.option("--randomize", default=None, metavar="friction=LO:HI,mass=LO:HI,com=R",
-              help="Physical randomisation per trial (PyBullet), e.g. friction=0.7:1.3,com=0.02.")
-@click.option("--world", default=None, metavar="MODULE:FUNCTION",
-              help="World factory (MODULE:FUNCTION or FILE.py:FUNCTION) [default: PyBullet].")
+@_realism_options
+@_world_option
 def run_cmd(goal, start, object_name, model_name, scene, policy, scorer, pushnet_path, seed, max_pushes,
             position_threshold, orientation_threshold, position_tolerance, orientation_tolerance, plan_time_limit,
             as_json, plot, gui, record, world, noise, randomize):
@@ -622,12 +631,8 @@ def run_cmd(goal, start, object_name, model_name, scene, policy, scorer, pushnet
 @click.option("--out", type=click.Path(file_okay=False), default="results", show_default=True,
               help="Directory for rows.jsonl (resumable) and tables.md.")
 @click.option("--quick", is_flag=True, help="A smoke-test size: 2 trials, two objects.")
-@click.option("--noise", multiple=True, metavar="obs=SXY,STH|exec=LAT,DIR[,SCALE]",
-              help="Observation or execution noise (m, rad), repeatable, e.g. --noise obs=0.002,0.02.")
-@click.option("--randomize", default=None, metavar="friction=LO:HI,mass=LO:HI,com=R",
-              help="Physical randomisation per trial (PyBullet), e.g. friction=0.7:1.3,com=0.02.")
-@click.option("--world", default=None, metavar="MODULE:FUNCTION",
-              help="World factory (MODULE:FUNCTION or FILE.py:FUNCTION) [default: PyBullet].")
+@_realism_options
+@_world_option
 @click.option("--json", "as_json", is_flag=True, help="Print all rows as JSON.")
 def bench(tasks, objects, policies, pushnet_path, n_trials, scenes, scene_objects, tight, seed, workers, out, quick,
           world, noise, randomize, as_json):
@@ -699,8 +704,7 @@ def pushnet_import(checkpoint, out):
 @click.option("--steps", default=10, show_default=True, type=int, help="Pushes per sequence.")
 @click.option("--out", type=click.Path(dir_okay=False), required=True, help="Sequence file (.npz).")
 @click.option("--seed", default=0, show_default=True, type=int)
-@click.option("--world", default=None, metavar="MODULE:FUNCTION",
-              help="World factory (MODULE:FUNCTION or FILE.py:FUNCTION) [default: PyBullet].")
+@_world_option
 def pushnet_collect(sequences, steps, out, seed, world):
     """Push random polygon and ellipse prisms (random COM) in PyBullet to train Push-Net."""
     from tqdm import tqdm
