@@ -631,11 +631,16 @@ def run_cmd(goal, start, object_name, model_name, scene, policy, scorer, pushnet
 @click.option("--out", type=click.Path(file_okay=False), default="results", show_default=True,
               help="Directory for rows.jsonl (resumable) and tables.md.")
 @click.option("--quick", is_flag=True, help="A smoke-test size: 2 trials, two objects.")
+@click.option("--protocol", type=click.Choice(["standard", "pushnet"]), default="standard", show_default=True,
+              help="pushnet: Push-Net's full protocol (24 prisms, 5 centres of mass x 4 orientations x --repeats).")
+@click.option("--repeats", default=10, show_default=True, type=int, help="Repeats for --protocol pushnet.")
+@click.option("--models-dir", type=click.Path(file_okay=False), default=None,
+              help="For --protocol pushnet with Kayser: one model per prism, NAME.safetensors.")
 @_realism_options
 @_world_option
 @click.option("--json", "as_json", is_flag=True, help="Print all rows as JSON.")
 def bench(tasks, objects, policies, pushnet_path, n_trials, scenes, scene_objects, tight, seed, workers, out, quick,
-          world, noise, randomize, as_json):
+          world, noise, randomize, protocol, repeats, models_dir, as_json):
     """Push-Net's protocol (Tables I-III) for the Kayser planner and GRP, in PyBullet or any --world."""
     from tqdm import tqdm
 
@@ -653,6 +658,9 @@ def bench(tasks, objects, policies, pushnet_path, n_trials, scenes, scene_object
     realism = parse_realism(noise, randomize)
     if realism.active:
         realism.factory(world)  # fail fast: randomisation needs PyBullet
+    if protocol == "pushnet":
+        return _bench_pushnet_protocol(task_list, objects, policy_list, repeats, seed, models_dir, world, realism,
+                                       pushnet_path, Path(out), as_json)
     tols = ("pushnet", "tight") if tight else ("pushnet",)
     trial_list = bm.make_trials(task_list, obj_list, n_trials, seed, tols, scene_list,
                                 [o for o in scene_objects.split(",") if o])
@@ -680,6 +688,32 @@ def bench(tasks, objects, policies, pushnet_path, n_trials, scenes, scene_object
     else:
         click.echo(text)
         click.echo(f"rows: {out_dir / 'rows.jsonl'}; tables: {out_dir / 'tables.md'}")
+
+
+def _bench_pushnet_protocol(tasks, objects, policies, repeats, seed, models_dir, world, realism, pushnet_path,
+                            out_dir, as_json):
+    from tqdm import tqdm
+
+    from . import protocol as pp
+    from .files import atomic_write
+    from .worlds import factory_name
+
+    trials = pp.protocol_trials(objects.split(",") if objects else None, tasks, repeats, seed)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rows = []
+    bar = tqdm(total=len(trials) * len(policies), desc="protocol", unit="run", file=sys.stderr, delay=0.5,
+               disable=as_json or None)
+    try:
+        for p in policies:
+            rows += pp.run_protocol(trials, p, models_dir, world=world, realism=realism, pushnet=pushnet_path,
+                                    progress=lambda r: bar.update(1))
+    finally:
+        bar.close()
+    settings = f"world {factory_name(world)}; {realism.describe()}; seed {seed}; {repeats} repeats"
+    text = pp.table(pp.summarise(rows), settings)
+    atomic_write(out_dir / "protocol_rows.json", lambda fh: fh.write(json.dumps(rows)), text=True, what="rows")
+    atomic_write(out_dir / "protocol_tables.md", lambda fh: fh.write(text), text=True, what="tables")
+    click.echo(json.dumps(rows) if as_json else text)
 
 
 # --- Push-Net ------------------------------------------------------------------------------

@@ -1,0 +1,235 @@
+"""Push-Net's full test protocol (Li, Hsu and Lee, section V-A), in our simulator.
+
+The paper tests each of 24 objects (12 polygon and 12 ellipse prisms) with 5
+centre-of-mass positions x 4 start orientations x 10 repeats and reports, per
+object and overall, the success rate and the number of steps with their
+standard deviation over the repeats. This module builds that structure:
+
+- :func:`protocol_objects`: 24 prisms in the spirit of the paper's test set,
+  fixed (no randomness): 12 convex polygons (triangles to octagons, regular and
+  stretched, 4-6 cm from centre to corner) and 12 ellipses (24-gons with
+  semi-axes 3-6 cm by 2-5 cm), 4 cm tall, 0.3 kg, table friction 0.4.
+- :func:`protocol_trials`: for each object, task and repeat, 5 centres of mass
+  (the centre, then 4 drawn uniformly inside the footprint shrunk by 5 mm) x 4
+  start orientations (0, 90, 180, 270 degrees), with the goals of
+  :func:`pokeplan.bench.make_trials` (the same draw for every object and policy).
+- :func:`summarise`: success rate and steps per object and overall, with the
+  standard deviation over repeats, beside the paper's own numbers.
+
+The Kayser policy plans with a model of the *uniform* object (a real robot does
+not know the centre of mass): one model per shape, made by our own pipeline
+from exploring the uniform prism. The success criterion is Push-Net's: within
+a 5 cm radius and 10 degrees, in at most 25 pushes.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from . import se2, validate
+from .errors import InvalidArgument
+from .objects import Contour, ObjectSpec
+
+__all__ = ["protocol_objects", "protocol_object", "ProtocolTrial", "protocol_trials", "summarise", "PAPER",
+           "COMS", "ORIENTATIONS"]
+
+COMS = 5
+ORIENTATIONS = (0.0, math.pi / 2, math.pi, 3 * math.pi / 2)
+# Push-Net's Table I (all objects, re-positioning and re-orientation together): success %, steps
+PAPER = {"Push-Net": (97.88, 9.05), "Push-Net-sim": (95.83, 9.70), "Push-Net-nomem": (74.40, 12.50),
+         "GRP": (66.72, 10.97)}
+
+_POLYGONS = [(3, 0.05, 1.0), (3, 0.05, 1.5), (4, 0.045, 1.0), (4, 0.05, 1.6), (5, 0.05, 1.0), (5, 0.05, 1.4),
+             (6, 0.05, 1.0), (6, 0.055, 1.3), (7, 0.05, 1.0), (7, 0.05, 1.3), (8, 0.05, 1.0), (8, 0.055, 1.5)]
+_ELLIPSES = [(0.03, 0.02), (0.035, 0.025), (0.04, 0.02), (0.04, 0.03), (0.045, 0.025), (0.045, 0.035),
+             (0.05, 0.02), (0.05, 0.03), (0.05, 0.04), (0.055, 0.03), (0.06, 0.035), (0.06, 0.05)]
+
+
+def _prism(name: str, points) -> ObjectSpec:
+    c = Contour(points)
+    v = c.vertices
+    x, y = v[:, 0], v[:, 1]
+    cr = x * np.roll(y, -1) - np.roll(x, -1) * y
+    centroid = np.array([np.sum((x + np.roll(x, -1)) * cr), np.sum((y + np.roll(y, -1)) * cr)]) / (3 * cr.sum())
+    return ObjectSpec(name=name, shape="polygon", contour=Contour(v - centroid), height=0.04, mass=0.3,
+                      friction=0.4, source="pokeplan.protocol")
+
+
+def protocol_objects() -> list[ObjectSpec]:
+    """The 24 test prisms (uniform mass): ``pn_polygon_01..12`` and ``pn_ellipse_01..12``."""
+    out = []
+    for i, (n, r, stretch) in enumerate(_POLYGONS, 1):
+        a = np.linspace(0, 2 * math.pi, n, endpoint=False) + math.pi / n
+        out.append(_prism(f"pn_polygon_{i:02d}", np.column_stack([r * np.cos(a) * stretch ** 0.5,
+                                                                    r * np.sin(a) / stretch ** 0.5])))
+    t = np.linspace(0, 2 * math.pi, 24, endpoint=False)
+    for i, (a, b) in enumerate(_ELLIPSES, 1):
+        out.append(_prism(f"pn_ellipse_{i:02d}", np.column_stack([a * np.cos(t), b * np.sin(t)])))
+    return out
+
+
+def protocol_object(name: str, com=(0.0, 0.0)) -> ObjectSpec:
+    """One test prism by name, with its centre of mass at ``com`` (object frame, m)."""
+    for spec in protocol_objects():
+        if spec.name == name:
+            return replace(spec, com_offset=(float(com[0]), float(com[1])))
+    raise InvalidArgument(f"unknown protocol object {name!r}; they are pn_polygon_01..12 and pn_ellipse_01..12")
+
+
+def _coms(spec: ObjectSpec, rng: np.random.Generator) -> list[tuple[float, float]]:
+    """The centre, then 4 points uniform inside the footprint shrunk by 5 mm."""
+    out = [(0.0, 0.0)]
+    lo, hi = spec.contour.vertices.min(axis=0), spec.contour.vertices.max(axis=0)
+    while len(out) < COMS:
+        p = rng.uniform(lo, hi)
+        if spec.contour.contains(p[None], margin=0.005)[0]:
+            out.append((float(p[0]), float(p[1])))
+    return out
+
+
+@dataclass(frozen=True)
+class ProtocolTrial:
+    """One trial of the protocol: object, centre of mass (index and point), start orientation, repeat."""
+
+    task: str
+    object: str
+    com_index: int
+    com: tuple[float, float]
+    orientation_index: int
+    repeat: int
+    start: tuple[float, float, float]
+    goal: tuple[float, float, float]
+
+    @property
+    def key(self) -> str:
+        return f"{self.task}|{self.object}|com{self.com_index}|rot{self.orientation_index}|{self.repeat}"
+
+
+def protocol_trials(objects=None, tasks=("reposition", "reorient", "both"), repeats: int = 10,
+                    seed: int = 0) -> list[ProtocolTrial]:
+    """The 5 x 4 x ``repeats`` trials of every object and task (seeded; the same for every policy)."""
+    from .bench import TASKS
+
+    repeats = validate.integer(repeats, "repeats", 1, 1000)
+    seed = validate.seed(seed)
+    specs = protocol_objects() if objects is None else [
+        o if isinstance(o, ObjectSpec) else protocol_object(o) for o in objects]
+    out = []
+    for task in tasks:
+        if task not in TASKS:
+            raise InvalidArgument(f"tasks: unknown task {task!r:.30}; choose from {', '.join(TASKS)}")
+        grng = np.random.default_rng([seed, TASKS.index(task), 7])
+        goals = [(grng.uniform(-0.3, 0.3), grng.uniform(-0.3, 0.3), grng.uniform(-math.pi / 2, math.pi / 2))
+                 for _ in range(repeats)]
+        for spec in specs:
+            coms = _coms(spec, np.random.default_rng([seed, sum(map(ord, spec.name))]))
+            for ci, com in enumerate(coms):
+                for oi, th in enumerate(ORIENTATIONS):
+                    for r, (dx, dy, dth) in enumerate(goals):
+                        gx, gy = (dx, dy) if task != "reorient" else (0.0, 0.0)
+                        gth = float(se2.wrap_angle(th + (dth if task != "reposition" else 0.0)))
+                        out.append(ProtocolTrial(task, spec.name, ci, com, oi, r, (0.0, 0.0, float(th)),
+                                                 (gx, gy, gth)))
+    return out
+
+
+def summarise(rows) -> dict:
+    """Per (policy, object) and per policy overall: success rate and mean steps of the successful
+    trials, each with its standard deviation over the repeats (a repeat's value averages its
+    5 x 4 centre-of-mass x orientation trials, over all tasks). ``rows``: dicts with ``policy``,
+    ``object``, ``repeat``, ``success`` and ``pushes``."""
+    groups: dict = {}
+    for r in rows:
+        groups.setdefault(r["policy"], {}).setdefault(r["object"], {}).setdefault(r["repeat"], []).append(r)
+    out = {}
+    for policy, objs in groups.items():
+        per_object = {}
+        all_reps: dict = {}
+        for obj, reps in objs.items():
+            rates, steps = [], []
+            for rep, rs in sorted(reps.items()):
+                all_reps.setdefault(rep, []).extend(rs)
+                rates.append(100.0 * np.mean([x["success"] for x in rs]))
+                ok = [x["pushes"] for x in rs if x["success"]]
+                if ok:
+                    steps.append(float(np.mean(ok)))
+            per_object[obj] = _stats(rates, steps, sum(len(v) for v in reps.values()))
+        rates = [100.0 * np.mean([x["success"] for x in rs]) for rs in all_reps.values()]
+        steps = [float(np.mean([x["pushes"] for x in rs if x["success"]])) for rs in all_reps.values()
+                 if any(x["success"] for x in rs)]
+        out[policy] = {"objects": per_object, "all": _stats(rates, steps, sum(len(v) for v in all_reps.values()))}
+    return out
+
+
+def _stats(rates, steps, n) -> dict:
+    return {"n": int(n), "repeats": len(rates), "success_pct": float(np.mean(rates)),
+            "success_std": float(np.std(rates)), "steps": float(np.mean(steps)) if steps else None,
+            "steps_std": float(np.std(steps)) if steps else None}
+
+
+def run_protocol(trials, policy: str = "kayser", models_dir=None, max_pushes: int = 25, world=None,
+                 realism=None, pushnet=None, progress=None) -> list[dict]:
+    """Run ``trials`` (from :func:`protocol_trials`) for one policy, one after another; returns rows.
+
+    The Kayser policies plan with ``models_dir/NAME.safetensors``, the model of the uniform
+    prism NAME; success is Push-Net's criterion (5 cm radius, 10 degrees, ``max_pushes``).
+    """
+    from pathlib import Path
+
+    from .bench import TOLERANCES, _success_tolerance, policy_name, simulate_run
+    from .errors import PokeplanError
+    from .execute import ExecutionOptions
+
+    if policy not in ("kayser", "grp", "pushnet", "kayser_pushnet"):
+        policy = policy_name(policy)
+    tol = TOLERANCES["pushnet"]
+    rows = []
+    for t in trials:
+        if not isinstance(t, ProtocolTrial):
+            raise InvalidArgument("trials must be ProtocolTrials (from protocol_trials)")
+        model = None
+        if policy.startswith("kayser"):
+            if models_dir is None:
+                raise InvalidArgument("models_dir is needed for the Kayser policy: one model per uniform prism")
+            model = Path(models_dir) / f"{t.object}.safetensors"
+        spec = protocol_object(t.object, t.com)
+        try:
+            rec = simulate_run(t.goal, t.start, spec, model if model is not None else "box_uniform",  # unused by GRP
+                               None, policy, t.task, seed=t.repeat, success_tolerance=_success_tolerance(t.task, tol),
+                               options=ExecutionOptions(max_pushes=max_pushes), world=world, realism=realism,
+                               pushnet=pushnet)
+            row = {"success": rec.success, "reason": rec.reason, "pushes": rec.num_pushes}
+        except PokeplanError as exc:
+            row = {"success": False, "reason": "error", "pushes": 0, "error": str(exc)}
+        rows.append({"key": t.key, "policy": policy, "task": t.task, "object": t.object, "com_index": t.com_index,
+                     "orientation_index": t.orientation_index, "repeat": t.repeat, **row})
+        if progress is not None:
+            progress(rows[-1])
+    return rows
+
+
+
+def table(summary: dict, settings: str = "") -> str:
+    """Markdown in the shape of Push-Net's Tables I-III: per object and overall, success % ± std over
+    repeats and steps ± std, for each policy, with the paper's own overall numbers beside."""
+    policies = sorted(summary)
+    objects = sorted({o for p in policies for o in summary[p]["objects"]})
+
+    def cell(s):
+        if s is None:
+            return "—"
+        steps = "—" if s["steps"] is None else f"{s['steps']:.2f} ± {s['steps_std']:.2f}"
+        return f"{s['success_pct']:.1f} ± {s['success_std']:.1f}% / {steps} (n={s['n']})"
+
+    out = [f"Push-Net protocol: {settings}".rstrip(": "),
+           "success within a 5 cm radius and 10°, at most 25 pushes; mean ± std over repeats", "",
+           "| object | " + " | ".join(policies) + " |", "| --- |" + " --- |" * len(policies)]
+    for o in objects:
+        out.append(f"| {o} | " + " | ".join(cell(summary[p]["objects"].get(o)) for p in policies) + " |")
+    out.append("| **all** | " + " | ".join(cell(summary[p]["all"]) for p in policies) + " |")
+    out += ["", "The paper (its own simulator, Table I, all objects): "
+            + "; ".join(f"{k} {v[0]:.2f} % / {v[1]:.2f} steps" for k, v in PAPER.items()) + "."]
+    return "\n".join(out) + "\n"
