@@ -660,7 +660,7 @@ def bench(tasks, objects, policies, pushnet_path, n_trials, scenes, scene_object
         realism.factory(world)  # fail fast: randomisation needs PyBullet
     if protocol == "pushnet":
         return _bench_pushnet_protocol(task_list, objects, policy_list, repeats, seed, models_dir, world, realism,
-                                       pushnet_path, Path(out), as_json)
+                                       pushnet_path, Path(out), as_json, workers)
     tols = ("pushnet", "tight") if tight else ("pushnet",)
     trial_list = bm.make_trials(task_list, obj_list, n_trials, seed, tols, scene_list,
                                 [o for o in scene_objects.split(",") if o])
@@ -691,7 +691,7 @@ def bench(tasks, objects, policies, pushnet_path, n_trials, scenes, scene_object
 
 
 def _bench_pushnet_protocol(tasks, objects, policies, repeats, seed, models_dir, world, realism, pushnet_path,
-                            out_dir, as_json):
+                            out_dir, as_json, workers):
     from tqdm import tqdm
 
     from . import protocol as pp
@@ -706,7 +706,7 @@ def _bench_pushnet_protocol(tasks, objects, policies, repeats, seed, models_dir,
     try:
         for p in policies:
             rows += pp.run_protocol(trials, p, models_dir, world=world, realism=realism, pushnet=pushnet_path,
-                                    progress=lambda r: bar.update(1))
+                                    progress=lambda r: bar.update(1), workers=workers)
     finally:
         bar.close()
     settings = f"world {factory_name(world)}; {realism.describe()}; seed {seed}; {repeats} repeats"

@@ -171,46 +171,66 @@ def _stats(rates, steps, n) -> dict:
 
 
 def run_protocol(trials, policy: str = "kayser", models_dir=None, max_pushes: int = 25, world=None,
-                 realism=None, pushnet=None, progress=None) -> list[dict]:
-    """Run ``trials`` (from :func:`protocol_trials`) for one policy, one after another; returns rows.
+                 realism=None, pushnet=None, progress=None, workers: int = 1) -> list[dict]:
+    """Run ``trials`` (from :func:`protocol_trials`) for one policy; returns rows in the trials' order.
 
     The Kayser policies plan with ``models_dir/NAME.safetensors``, the model of the uniform
     prism NAME; success is Push-Net's criterion (5 cm radius, 10 degrees, ``max_pushes``).
+    ``workers`` > 1 runs trials in that many processes (``world`` must then be None or a
+    ``"module:function"`` string, which each process resolves).
     """
-    from pathlib import Path
+    import multiprocessing as mp
 
-    from .bench import TOLERANCES, _success_tolerance, policy_name, simulate_run
-    from .errors import PokeplanError
-    from .execute import ExecutionOptions
+    from .bench import policy_name
 
     if policy not in ("kayser", "grp", "pushnet", "kayser_pushnet"):
         policy = policy_name(policy)
-    tol = TOLERANCES["pushnet"]
+    workers = validate.integer(workers, "workers", 1, 64)
+    if isinstance(trials, (str, bytes)) or not all(isinstance(t, ProtocolTrial) for t in trials):
+        raise InvalidArgument("trials must be ProtocolTrials (from protocol_trials)")
+    if policy.startswith("kayser") and models_dir is None:
+        raise InvalidArgument("models_dir is needed for the Kayser policy: one model per uniform prism")
+    jobs = [(t, policy, None if models_dir is None else str(models_dir), max_pushes, world, realism,
+             None if pushnet is None else str(pushnet)) for t in trials]
+    if workers == 1:
+        results = map(_run_one, jobs)
+        pool = None
+    else:
+        pool = mp.get_context("spawn").Pool(workers)
+        results = pool.imap(_run_one, jobs)
     rows = []
-    for t in trials:
-        if not isinstance(t, ProtocolTrial):
-            raise InvalidArgument("trials must be ProtocolTrials (from protocol_trials)")
-        model = None
-        if policy.startswith("kayser"):
-            if models_dir is None:
-                raise InvalidArgument("models_dir is needed for the Kayser policy: one model per uniform prism")
-            model = Path(models_dir) / f"{t.object}.safetensors"
-        spec = protocol_object(t.object, t.com)
-        try:
-            rec = simulate_run(t.goal, t.start, spec, model if model is not None else "box_uniform",  # unused by GRP
-                               None, policy, t.task, seed=t.repeat, success_tolerance=_success_tolerance(t.task, tol),
-                               options=ExecutionOptions(max_pushes=max_pushes), world=world, realism=realism,
-                               pushnet=pushnet)
-            row = {"success": rec.success, "reason": rec.reason, "pushes": rec.num_pushes}
-        except PokeplanError as exc:
-            row = {"success": False, "reason": "error", "pushes": 0, "error": str(exc)}
-        rows.append({"key": t.key, "policy": policy, "task": t.task, "object": t.object, "com_index": t.com_index,
-                     "orientation_index": t.orientation_index, "repeat": t.repeat, **row})
-        if progress is not None:
-            progress(rows[-1])
+    try:
+        for row in results:
+            rows.append(row)
+            if progress is not None:
+                progress(row)
+    finally:
+        if pool is not None:
+            pool.terminate()
+            pool.join()
     return rows
 
 
+def _run_one(job) -> dict:
+    """One protocol trial as a JSON-able row (a process entry point)."""
+    from pathlib import Path
+
+    from .bench import TOLERANCES, _success_tolerance, simulate_run
+    from .errors import PokeplanError
+    from .execute import ExecutionOptions
+
+    t, policy, models_dir, max_pushes, world, realism, pushnet = job
+    model = Path(models_dir) / f"{t.object}.safetensors" if policy.startswith("kayser") else "box_uniform"
+    try:  # "box_uniform" is unused by GRP and Push-Net (they need no forward model)
+        rec = simulate_run(t.goal, t.start, protocol_object(t.object, t.com), model, None, policy, t.task,
+                           seed=t.repeat, success_tolerance=_success_tolerance(t.task, TOLERANCES["pushnet"]),
+                           options=ExecutionOptions(max_pushes=max_pushes), world=world, realism=realism,
+                           pushnet=pushnet)
+        row = {"success": rec.success, "reason": rec.reason, "pushes": rec.num_pushes}
+    except PokeplanError as exc:
+        row = {"success": False, "reason": "error", "pushes": 0, "error": str(exc)}
+    return {"key": t.key, "policy": policy, "task": t.task, "object": t.object, "com_index": t.com_index,
+            "orientation_index": t.orientation_index, "repeat": t.repeat, **row}
 
 def table(summary: dict, settings: str = "") -> str:
     """Markdown in the shape of Push-Net's Tables I-III: per object and overall, success % ± std over

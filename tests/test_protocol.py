@@ -51,6 +51,7 @@ def test_a_run_summarises_with_the_std_over_repeats():
     assert s["all"]["success_std"] == pytest.approx(np.std(per_repeat))
     assert s["objects"]["pn_ellipse_03"]["n"] == 40
     assert PAPER["Push-Net"] == (97.88, 9.05)
+    assert run_protocol(trials[:6], "grp", world=WORLD, workers=2) == rows[:6]  # processes change nothing
     with pytest.raises(InvalidArgument, match="models_dir is needed"):
         run_protocol(trials[:1], "kayser")
 
