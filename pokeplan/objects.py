@@ -100,6 +100,8 @@ class Contour:
         self.vertices = v  # (M, 2)
         edges = np.roll(v, -1, axis=0) - v
         self.edge_lengths = np.hypot(edges[:, 0], edges[:, 1])  # (M,)
+        if np.any(self.edge_lengths < 1e-9):
+            raise ObjectSpecError("contour is degenerate (an edge shorter than 1e-9 m)")
         self.edge_dirs = edges / self.edge_lengths[:, None]
         # inward normal of a CCW polygon: edge direction rotated +90 degrees
         self.edge_normals = np.stack([-self.edge_dirs[:, 1], self.edge_dirs[:, 0]], axis=1)
