@@ -235,6 +235,13 @@ class Trial:
         return f"{self.task}|{self.object}|{self.tolerance}|{self.index}"
 
 
+def task_goal(task: str, theta: float, dx: float, dy: float, dtheta: float) -> tuple[float, float, float]:
+    """The goal of a trial starting at (0, 0, theta): re-positioning moves by (dx, dy), re-orientation
+    turns by dtheta, "both" does both (world frame, m and rad; theta wrapped)."""
+    gx, gy = (dx, dy) if task != "reorient" else (0.0, 0.0)
+    return gx, gy, float(se2.wrap_angle(theta + (dtheta if task != "reposition" else 0.0)))
+
+
 def make_trials(tasks, objects, n_trials: int, seed: int = 0, tolerances=("pushnet",), scenes=(),
                 scene_objects=("box_uniform",)) -> list[Trial]:
     """Seeded trials; the goals depend on (seed, task, index) only, never on the object or policy.
@@ -266,9 +273,7 @@ def make_trials(tasks, objects, n_trials: int, seed: int = 0, tolerances=("pushn
         for obj in objects:
             for tol in tolerances:
                 for i, (th, dx, dy, dth) in enumerate(draws):
-                    gx, gy = (dx, dy) if task != "reorient" else (0.0, 0.0)
-                    gth = th + (dth if task != "reposition" else 0.0)
-                    out.append(Trial(task, obj, tol, i, (0.0, 0.0, th), (gx, gy, float(se2.wrap_angle(gth)))))
+                    out.append(Trial(task, obj, tol, i, (0.0, 0.0, th), task_goal(task, th, dx, dy, dth)))
     for name in scenes:
         s, g = SCENE_QUERIES[name]
         for obj in scene_objects:

@@ -29,9 +29,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from . import se2, validate
+from . import validate
 from .errors import InvalidArgument
-from .objects import Contour, ObjectSpec
+from .objects import Contour, ObjectSpec, _centred
 
 __all__ = ["protocol_objects", "protocol_object", "ProtocolTrial", "protocol_trials", "summarise", "PAPER",
            "COMS", "ORIENTATIONS"]
@@ -49,12 +49,8 @@ _ELLIPSES = [(0.03, 0.02), (0.035, 0.025), (0.04, 0.02), (0.04, 0.03), (0.045, 0
 
 
 def _prism(name: str, points) -> ObjectSpec:
-    c = Contour(points)
-    v = c.vertices
-    x, y = v[:, 0], v[:, 1]
-    cr = x * np.roll(y, -1) - np.roll(x, -1) * y
-    centroid = np.array([np.sum((x + np.roll(x, -1)) * cr), np.sum((y + np.roll(y, -1)) * cr)]) / (3 * cr.sum())
-    return ObjectSpec(name=name, shape="polygon", contour=Contour(v - centroid), height=0.04, mass=0.3,
+    """A 4 cm, 0.3 kg uniform prism on ``points``, re-centred on its area centroid (as object files are)."""
+    return ObjectSpec(name=name, shape="polygon", contour=_centred(Contour(points), name), height=0.04, mass=0.3,
                       friction=0.4, source="pokeplan.protocol")
 
 
@@ -111,7 +107,7 @@ class ProtocolTrial:
 def protocol_trials(objects=None, tasks=("reposition", "reorient", "both"), repeats: int = 10,
                     seed: int = 0) -> list[ProtocolTrial]:
     """The 5 x 4 x ``repeats`` trials of every object and task (seeded; the same for every policy)."""
-    from .bench import TASKS
+    from .bench import TASKS, task_goal
 
     repeats = validate.integer(repeats, "repeats", 1, 1000)
     seed = validate.seed(seed)
@@ -129,10 +125,8 @@ def protocol_trials(objects=None, tasks=("reposition", "reorient", "both"), repe
             for ci, com in enumerate(coms):
                 for oi, th in enumerate(ORIENTATIONS):
                     for r, (dx, dy, dth) in enumerate(goals):
-                        gx, gy = (dx, dy) if task != "reorient" else (0.0, 0.0)
-                        gth = float(se2.wrap_angle(th + (dth if task != "reposition" else 0.0)))
                         out.append(ProtocolTrial(task, spec.name, ci, com, oi, r, (0.0, 0.0, float(th)),
-                                                 (gx, gy, gth)))
+                                                 task_goal(task, th, dx, dy, dth)))
     return out
 
 

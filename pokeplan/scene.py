@@ -46,6 +46,7 @@ import numpy as np
 from . import se2
 from .errors import InvalidArgumentType, PokeplanError
 from .objects import Contour
+from .objects import _is_finite_number as _is_number
 from .validate import parse_toml, read_text
 
 __all__ = ["Obstacle", "Scene", "load_scene", "scene_from_toml", "builtin_scene_names", "SceneError",
@@ -355,8 +356,6 @@ def _point(v, what: str, name) -> tuple[float, float]:
     return _real(v[0], what, name), _real(v[1], what, name)
 
 
-def _is_number(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
 def _is_numbers(v, n) -> bool:
