@@ -20,7 +20,7 @@ import json
 import math
 import multiprocessing as mp
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -198,7 +198,7 @@ def simulate_run(goal, start=(0.0, 0.0, 0.0), object_name: str | None = None, mo
                 extra["scorer"] = PushNetScorer(net, ObjectSpec.from_dict(fm.object_spec))
             planner = Planner(fm, scene, position_tolerance=pt[0], orientation_tolerance=pt[1], **extra)
             ex = Executor(planner, sim.observe, sim.execute,
-                          ExecutionOptions(**{**asdict(options), "success_tolerance": success_tolerance or pt}))
+                          replace(options, success_tolerance=success_tolerance or pt))
             return ex.run(goal, seed=seed)
         tol = success_tolerance or pt
         region_goal = np.asarray(goal, float)
@@ -299,7 +299,7 @@ def check_bench_object(obj: str) -> None:
 
 def run_trial(args) -> dict:
     """Run one (trial, policy) pair; returns a JSON-able row."""
-    trial, policy, max_pushes, pushnet, world, realism = args
+    trial, policy, max_pushes, pushnet, world, realism, adapt = args
     if "pushnet" in policy:
         import torch
 
@@ -316,7 +316,8 @@ def run_trial(args) -> dict:
         rec = simulate_run(trial.goal, trial.start, obj, model, scene, policy, task, seed=trial.index,
                            success_tolerance=_success_tolerance(task, tol),
                            plan_tolerance=_planner_tolerance(task, tol),
-                           options=ExecutionOptions(max_pushes=max_pushes), pushnet=pushnet, world=world,
+                           options=ExecutionOptions(max_pushes=max_pushes, adapt=adapt and policy.startswith("kayser")),
+                           pushnet=pushnet, world=world,
                            realism=realism)
         row = {"success": rec.success, "reason": rec.reason, "pushes": rec.num_pushes, "replans": rec.num_replans,
                "time_s": rec.time_s, "final_pose": rec.final_pose.tolist()}
@@ -345,9 +346,10 @@ ROW_KEYS = {"key": str, "policy": str, "task": str, "object": str, "tolerance": 
             "pushes": int}
 
 
-def read_rows(path) -> list[dict]:
-    """The rows of a ``rows.jsonl`` that :func:`run_bench` wrote. Lines that are not such a row (a line
-    cut by an interrupted run, a foreign or damaged line) are skipped: their trials run again."""
+def read_rows(path, keys: dict | None = None) -> list[dict]:
+    """The rows of a ``rows.jsonl`` that :func:`run_bench` wrote (or, with ``keys``, rows with those
+    fields and types). Lines that are not such a row (a line cut by an interrupted run, a foreign or
+    damaged line) are skipped: their trials run again."""
     if Path(path).is_symlink() or not Path(path).is_file():
         raise PokeplanError(f"{path} is not a regular file (a link or a pipe?); give a fresh --out folder")
     try:
@@ -360,7 +362,10 @@ def read_rows(path) -> list[dict]:
             r = json.loads(line.decode("utf-8"))
         except (UnicodeDecodeError, ValueError, RecursionError):
             continue
-        if (isinstance(r, dict) and all(isinstance(r.get(k), t) for k, t in ROW_KEYS.items())
+        if keys is not None:
+            if isinstance(r, dict) and all(isinstance(r.get(k), t) for k, t in keys.items()):
+                rows.append(r)
+        elif (isinstance(r, dict) and all(isinstance(r.get(k), t) for k, t in ROW_KEYS.items())
                 and r["tolerance"] in TOLERANCES):
             rows.append(r)
     return rows
@@ -368,15 +373,18 @@ def read_rows(path) -> list[dict]:
 
 def run_bench(trials, policies, out: Path | None = None, workers: int = 2, max_pushes: int = 25,
               progress: Callable[[dict], None] | None = None, pushnet=None, world=None,
-              realism=None) -> list[dict]:
+              realism=None, adapt: bool = False) -> list[dict]:
     """Run every (trial, policy), in parallel, appending rows to ``out`` (JSON lines).
 
     An existing ``out`` is resumed: rows already there are not run again. ``world``: the
     world factory (None: PyBullet; give ``"module:function"`` or ``"file.py:function"`` for
     several workers, since each worker process resolves it); a single-instance world (a
-    robot) runs with one worker.
+    robot) runs with one worker. ``adapt``: the Kayser policies adapt their model to each
+    run's pushes (:mod:`pokeplan.adapt`).
     """
     policies, workers, max_pushes = check_run_args(policies, workers, max_pushes, pushnet)
+    if not isinstance(adapt, bool):
+        raise InvalidArgumentType(f"adapt must be True or False, got {adapt!r:.20}")
     if isinstance(trials, (str, bytes)) or not all(isinstance(t, Trial) for t in trials):
         raise InvalidArgumentType("trials must be a list of Trial (from make_trials)")
     if world is not None:
@@ -394,7 +402,7 @@ def run_bench(trials, policies, out: Path | None = None, workers: int = 2, max_p
     if out is not None and Path(out).exists():
         for r in read_rows(out):
             done[(r["key"], r["policy"])] = r
-    jobs = [(t, p, max_pushes, None if pushnet is None else str(pushnet), world, realism)
+    jobs = [(t, p, max_pushes, None if pushnet is None else str(pushnet), world, realism, adapt)
             for t in trials for p in policies if (t.key, p) not in done]
     rows = [done[(t.key, p)] for t in trials for p in policies if (t.key, p) in done]
     try:

@@ -17,6 +17,7 @@ from pathlib import Path
 import click
 
 from .errors import ExplorationStopped, InvalidArgument, InvalidArgumentType, PokeplanError
+from . import validate
 
 
 def _one_line(text: str) -> str:
@@ -93,6 +94,15 @@ def _realism_options(f):
                         help="Observation or execution noise (m, rad), repeatable, e.g. --noise obs=0.002,0.02.")(f)
 
 
+ADAPT_DEFAULT = False  # the measured choice: see experiments/results/bench_adapt.json
+
+
+def _adapt_option(f):
+    """``--adapt/--no-adapt``: online adaptation of the model to the run's pushes (run, bench)."""
+    return click.option("--adapt/--no-adapt", default=ADAPT_DEFAULT, show_default=True,
+                        help="Update the model from each run's executed pushes (never written to its file).")(f)
+
+
 @click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="pokeplan")
 def main():
@@ -109,6 +119,9 @@ def objects_cmd(name):
     names = [name] if name else builtin_object_names()
     for n in names:
         click.echo(spec_summary(load_object(n)))
+    if not name:
+        click.echo("and Push-Net's 24 protocol prisms pn_polygon_01..12, pn_ellipse_01..12 "
+                   "(pokeplan objects pn_polygon_01)")
 
 
 @main.command("scenes")
@@ -315,6 +328,13 @@ def _load_training_data(path):
         return ds.spec, a, ds.object_ids()
 
 
+def _model_name(model) -> str:
+    """``network 100 relu``, ``residual: physics + 100 relu``, ``ensemble: 5 x 100 relu``."""
+    if model.kind == "mlp":
+        return f"network {'x'.join(map(str, model.config.hidden))} {model.config.activation}"
+    return model.describe()
+
+
 def _metrics_table(rows: dict) -> str:
     lines = [f"{'predictor':24s} {'n':>5s} {'translation (mm)':>17s} {'angle (rad)':>12s} {'SE(2)':>8s}"]
     for name, m in rows.items():
@@ -338,9 +358,14 @@ def _metrics_table(rows: dict) -> str:
 @click.option("--search", "n_trials", default=0, type=int, help="Run N hyperopt TPE trials first.")
 @click.option("--seed", default=0, show_default=True, type=int, help="Split, initialisation and search seed.")
 @click.option("--plot", type=click.Path(dir_okay=False), default=None, help="Learning curves and predictions PNG.")
+@click.option("--kind", type=click.Choice(["mlp", "physics", "residual", "ensemble"]), default="mlp",
+              show_default=True, help="A network, the analytic quasi-static model, physics + network residual, "
+                                      "or an ensemble of networks.")
+@click.option("--ensemble", "members", default=1, show_default=True, type=int,
+              help="Networks (bootstrap resamples) of an ensemble or residual model; 'ensemble' defaults to 5.")
 @click.option("--json", "as_json", is_flag=True, help="Print the metrics as JSON.")
 def fit(data, out, max_epochs, patience, hidden, activation, eta, learning_rate, weight_decay, batch_size, n_trials,
-        seed, plot, as_json):
+        seed, plot, kind, members, as_json):
     """Train a forward model on an exploration dataset."""
     from tqdm import tqdm
 
@@ -356,6 +381,10 @@ def fit(data, out, max_epochs, patience, hidden, activation, eta, learning_rate,
     spec, a, ids = _load_training_data(data)
     fm.check_training_data(a["features"], a["displacement"], ids)
     quiet = as_json or None
+    members = validate.integer(members, "--ensemble", 1, 64)
+    if n_trials != 0 and (kind != "mlp" or members > 1):
+        raise click.UsageError("--search tunes one network (--kind mlp); train the other kinds with the "
+                               "configuration it found")
     if n_trials != 0:
         bar = tqdm(total=max(n_trials, 0), desc="hyperopt", unit="trial", file=sys.stderr, delay=0.5, disable=quiet)
         best_so_far = [float("inf")]
@@ -384,22 +413,33 @@ def fit(data, out, max_epochs, patience, hidden, activation, eta, learning_rate,
             bar.update(1)
             bar.set_postfix(train=f"{train:.4f}", val=f"{val:.4f}", refresh=False)
 
-        result = fm.fit(a["features"], a["displacement"], config, seed=seed, object_spec=spec.to_dict(),
-                        object_ids=ids, progress=progress)
+        if kind == "mlp" and members == 1:
+            result = fm.fit(a["features"], a["displacement"], config, seed=seed, object_spec=spec.to_dict(),
+                            object_ids=ids, progress=progress)
+        else:
+            if ids is not None and len(set(ids)) > 1:
+                raise click.UsageError(f"--kind {kind} models one object; this dataset holds several")
+            from .composite import fit_model
+
+            bar.total = max_epochs * (members if kind != "physics" else 0) or None
+            result = fit_model(a["features"], a["displacement"], kind, spec, config, seed=seed, members=members,
+                               progress=progress)
         bar.close()
     result.model.meta["dataset"] = str(data)
     result.model.save(out_path, inputs=(data,))
+    name = _model_name(result.model)
     if plot:
         from .plots import plot_fit
 
-        plot_fit(result, plot, title=f"{spec.name}: {'x'.join(map(str, result.model.config.hidden))} "
-                                     f"{result.model.config.activation}, test split", inputs=(data, out_path))
+        plot_fit(result, plot, title=f"{spec.name}: {name}, test split", inputs=(data, out_path))
     if as_json:
-        click.echo(json.dumps({"model": str(out_path), **result.test.to_dict(), "seconds": result.seconds,
-                               "best_epoch": result.best_epoch, "config": result.model.config.to_dict(),
+        cfg = result.model.config
+        click.echo(json.dumps({"model": str(out_path), "kind": result.model.kind, **result.test.to_dict(),
+                               "seconds": result.seconds, "best_epoch": result.best_epoch,
+                               "config": None if cfg is None else cfg.to_dict(),
+                               "physics": result.model.meta.get("physics_fit", {}).get("parameters"),
                                "baselines": {k: v.to_dict() for k, v in result.baselines.items()}}))
         return
-    name = f"network {'x'.join(map(str, result.model.config.hidden))} {result.model.config.activation}"
     click.echo(_metrics_table({name: result.test, **{f"reference: {k}": v for k, v in result.baselines.items()}}))
     click.echo(f"test split of {len(a['features'])} samples (seed {seed}); best epoch {result.best_epoch}; "
                f"{result.seconds:.1f} s; wrote {out_path}")
@@ -503,10 +543,12 @@ def _pushnet_scorer(path, model_name):
               help="What ranks the k candidates: the forward model's predicted distance, or Push-Net's SIM.")
 @click.option("--pushnet", "pushnet_path", type=click.Path(), default=None,
               help="Push-Net weights (.pth.tar or converted) for --scorer pushnet.")
+@click.option("--risk", default=0.0, show_default=True, type=float,
+              help="Penalty per unit of an ensemble model's spread in the candidate score.")
 @click.option("--json", "as_json", is_flag=True, help="Print the plan as JSON.")
 @click.option("--plot", type=click.Path(dir_okay=False), default=None, help="Draw the plan and tree (PNG).")
 def plan(goal, start, model_name, scene, planner_name, time_limit, max_iterations, seed, k, position_tolerance,
-         orientation_tolerance, scorer, pushnet_path, as_json, plot):
+         orientation_tolerance, scorer, pushnet_path, risk, as_json, plot):
     """Plan a collision-free sequence of pushes from --start to --goal."""
     from .planner import Planner
     from .scene import load_scene
@@ -524,7 +566,8 @@ def plan(goal, start, model_name, scene, planner_name, time_limit, max_iteration
     if scorer == "pushnet":
         extra["scorer"] = _pushnet_scorer(pushnet_path, model_name)
     planner = Planner(model_name, sc, planner=planner_name, k=k, max_iterations=max_iterations,
-                      position_tolerance=position_tolerance, orientation_tolerance=orientation_tolerance, **extra)
+                      position_tolerance=position_tolerance, orientation_tolerance=orientation_tolerance, risk=risk,
+                      **extra)
     result = planner.plan(start_pose, goal_pose, time_limit=time_limit, seed=seed)
     if plot:
         from .plots import plot_plan
@@ -564,9 +607,12 @@ def plan(goal, start, model_name, scene, planner_name, time_limit, max_iteration
 @click.option("--record", type=click.Path(dir_okay=False), default=None, help="Save a GIF from PyBullet's camera.")
 @_realism_options
 @_world_option
+@_adapt_option
+@click.option("--risk", default=0.0, show_default=True, type=float,
+              help="For --policy kayser: penalty per unit of an ensemble model's spread.")
 def run_cmd(goal, start, object_name, model_name, scene, policy, scorer, pushnet_path, seed, max_pushes,
             position_threshold, orientation_threshold, position_tolerance, orientation_tolerance, plan_time_limit,
-            as_json, plot, gui, record, world, noise, randomize):
+            as_json, plot, gui, record, world, noise, randomize, adapt, risk):
     """Push the object to --goal in closed loop (plan, follow, replan on deviation), in PyBullet or any --world."""
     from .bench import policy_name, simulate_run, simulated_object
     from .worlds.realism import parse_realism
@@ -578,7 +624,8 @@ def run_cmd(goal, start, object_name, model_name, scene, policy, scorer, pushnet
     goal_pose, start_pose = parse_pose(goal, "--goal"), parse_pose(start, "--start")
     sc = load_scene(scene)
     options = ExecutionOptions(position_threshold=position_threshold, orientation_threshold=orientation_threshold,
-                               max_pushes=max_pushes, plan_time_limit=plan_time_limit)
+                               max_pushes=max_pushes, plan_time_limit=plan_time_limit,
+                               adapt=adapt and policy == "kayser")
     frames = [] if record else None
     policy = policy_name(policy, scorer)
     if pushnet_path and "pushnet" not in policy:
@@ -591,7 +638,7 @@ def run_cmd(goal, start, object_name, model_name, scene, policy, scorer, pushnet
     rec = simulate_run(goal_pose, start_pose, object_name, model_name, sc, policy, "both", seed,
                        plan_tolerance=(position_tolerance, orientation_tolerance), options=options, gui=gui,
                        on_frame=frames.append if frames is not None else None, pushnet=pushnet_path, world=world,
-                       realism=parse_realism(noise, randomize))
+                       realism=parse_realism(noise, randomize), planner_options={"risk": risk} if risk else None)
     if record:
         from .plots import save_gif
 
@@ -638,9 +685,10 @@ def run_cmd(goal, start, object_name, model_name, scene, policy, scorer, pushnet
               help="For --protocol pushnet with Kayser: one model per prism, NAME.safetensors.")
 @_realism_options
 @_world_option
+@_adapt_option
 @click.option("--json", "as_json", is_flag=True, help="Print all rows as JSON.")
 def bench(tasks, objects, policies, pushnet_path, n_trials, scenes, scene_objects, tight, seed, workers, out, quick,
-          world, noise, randomize, protocol, repeats, models_dir, as_json):
+          world, noise, randomize, protocol, repeats, models_dir, adapt, as_json):
     """Push-Net's protocol (Tables I-III) for the Kayser planner and GRP, in PyBullet or any --world."""
     from tqdm import tqdm
 
@@ -660,7 +708,7 @@ def bench(tasks, objects, policies, pushnet_path, n_trials, scenes, scene_object
         realism.factory(world)  # fail fast: randomisation needs PyBullet
     if protocol == "pushnet":
         return _bench_pushnet_protocol(task_list, objects, policy_list, repeats, seed, models_dir, world, realism,
-                                       pushnet_path, Path(out), as_json, workers)
+                                       pushnet_path, Path(out), as_json, workers, adapt)
     tols = ("pushnet", "tight") if tight else ("pushnet",)
     trial_list = bm.make_trials(task_list, obj_list, n_trials, seed, tols, scene_list,
                                 [o for o in scene_objects.split(",") if o])
@@ -677,11 +725,13 @@ def bench(tasks, objects, policies, pushnet_path, n_trials, scenes, scene_object
     bar = tqdm(total=len(trial_list) * len(policy_list), desc="bench", unit="run", file=sys.stderr, delay=0.5,
                disable=as_json or None)
     rows = bm.run_bench(trial_list, policy_list, out_dir / "rows.jsonl", workers=workers,
-                        progress=lambda r: bar.update(1), pushnet=pushnet_path, world=world, realism=realism)
+                        progress=lambda r: bar.update(1), pushnet=pushnet_path, world=world, realism=realism,
+                        adapt=adapt)
     bar.close()
     from .worlds import factory_name
 
-    text = (f"Settings: world {factory_name(world)}; {realism.describe()}; seed {seed}.\n\n" + bm.tables(rows))
+    text = (f"Settings: world {factory_name(world)}; {realism.describe()}; seed {seed}; "
+            f"adaptation {'on' if adapt else 'off'}.\n\n" + bm.tables(rows))
     atomic_write(out_dir / "tables.md", lambda fh: fh.write(text), text=True, what="tables")
     if as_json:
         click.echo(json.dumps(rows))
@@ -691,27 +741,50 @@ def bench(tasks, objects, policies, pushnet_path, n_trials, scenes, scene_object
 
 
 def _bench_pushnet_protocol(tasks, objects, policies, repeats, seed, models_dir, world, realism, pushnet_path,
-                            out_dir, as_json, workers):
+                            out_dir, as_json, workers, adapt):
+    """The protocol's runs, appended to OUT/protocol_rows.jsonl as they finish (a re-run resumes)."""
     from tqdm import tqdm
 
+    from . import bench as bm
     from . import protocol as pp
     from .files import atomic_write
     from .worlds import factory_name
 
     trials = pp.protocol_trials(objects.split(",") if objects else None, tasks, repeats, seed)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    rows = []
-    bar = tqdm(total=len(trials) * len(policies), desc="protocol", unit="run", file=sys.stderr, delay=0.5,
-               disable=as_json or None)
+    bm.check_run_args(policies, workers, pushnet=pushnet_path)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise PokeplanError(f"cannot create {out_dir}: {exc.strerror}") from None
+    rows_path = out_dir / "protocol_rows.jsonl"
+    done = {}
+    if rows_path.exists():
+        done = {(r["key"], r["policy"]): r for r in bm.read_rows(rows_path, pp.ROW_KEYS)}
+    rows = [done[(t.key, p)] for p in policies for t in trials if (t.key, p) in done]
+    bar = tqdm(total=len(trials) * len(policies), initial=len(rows), desc="protocol", unit="run", file=sys.stderr,
+               delay=0.5, disable=as_json or None)
+    try:
+        fh = open(rows_path, "a")
+    except OSError as exc:
+        raise PokeplanError(f"cannot append to {rows_path}: {exc.strerror}") from None
+
+    def record(r):
+        fh.write(json.dumps(r) + "\n")
+        fh.flush()
+        bar.update(1)
+
     try:
         for p in policies:
-            rows += pp.run_protocol(trials, p, models_dir, world=world, realism=realism, pushnet=pushnet_path,
-                                    progress=lambda r: bar.update(1), workers=workers)
+            todo = [t for t in trials if (t.key, p) not in done]
+            if todo:
+                rows += pp.run_protocol(todo, p, models_dir, world=world, realism=realism, pushnet=pushnet_path,
+                                        progress=record, workers=workers, adapt=adapt)
     finally:
+        fh.close()
         bar.close()
-    settings = f"world {factory_name(world)}; {realism.describe()}; seed {seed}; {repeats} repeats"
+    settings = (f"world {factory_name(world)}; {realism.describe()}; seed {seed}; {repeats} repeats; "
+                f"adaptation {'on' if adapt else 'off'}")
     text = pp.table(pp.summarise(rows), settings)
-    atomic_write(out_dir / "protocol_rows.json", lambda fh: fh.write(json.dumps(rows)), text=True, what="rows")
     atomic_write(out_dir / "protocol_tables.md", lambda fh: fh.write(text), text=True, what="tables")
     click.echo(json.dumps(rows) if as_json else text)
 

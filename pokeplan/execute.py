@@ -30,6 +30,7 @@ import numpy as np
 
 from . import se2
 from .errors import InvalidArgumentType
+from .adapt import AdaptOptions, OnlineAdapter
 from .objects import ObjectSpec, Push
 from .planner import GoalRegion, Plan, Planner
 from . import validate
@@ -56,6 +57,8 @@ class ExecutionOptions:
     success_tolerance: (m, rad) of the region that ends the run; None uses the
     planner's goal tolerances. A benchmark plans into a tighter region than it
     scores, so that execution noise near the boundary still counts as success.
+    adapt: update the model from the run's executed pushes (:mod:`pokeplan.adapt`);
+    the planner gets its model back when the run ends. adapt_options: how.
     """
 
     position_threshold: float = 0.01
@@ -63,8 +66,14 @@ class ExecutionOptions:
     max_pushes: int = 25
     plan_time_limit: float = 5.0
     success_tolerance: tuple[float, float] | None = None
+    adapt: bool = False
+    adapt_options: AdaptOptions | None = None
 
     def __post_init__(self):
+        if not isinstance(self.adapt, bool):
+            raise InvalidArgumentType(f"adapt must be True or False, got {self.adapt!r:.30}")
+        if self.adapt_options is not None and not isinstance(self.adapt_options, AdaptOptions):
+            raise InvalidArgumentType(f"adapt_options must be AdaptOptions, got {type(self.adapt_options).__name__}")
         integer(self.max_pushes, "max_pushes", 1, MAX_PUSHES)
         number(self.position_threshold, "position_threshold", 0.0, 1.0, low_open=True, unit="m")
         number(self.orientation_threshold, "orientation_threshold", 0.0, math.pi, low_open=True, unit="rad")
@@ -110,6 +119,7 @@ class RunRecord:
     seed: int
     policy: str
     message: str = ""
+    adaptation: dict | None = None
 
     @property
     def num_pushes(self) -> int:
@@ -123,7 +133,7 @@ class RunRecord:
         return {"success": self.success, "reason": self.reason, "start": self.start.tolist(),
                 "goal": self.goal.tolist(), "final_pose": self.final_pose.tolist(), "num_pushes": self.num_pushes,
                 "num_replans": self.num_replans, "time_s": self.time_s, "seed": self.seed, "policy": self.policy,
-                "message": self.message, "planning_time_s": sum(p.planning_time_s for p in self.plans),
+                "message": self.message, "adaptation": self.adaptation, "planning_time_s": sum(p.planning_time_s for p in self.plans),
                 "steps": [s.to_dict() for s in self.steps]}
 
 
@@ -169,7 +179,18 @@ class Executor:
         return self.spec.push_at(pose, control, o.pusher_radius, o.clearance)
 
     def run(self, goal, seed: int = 0) -> RunRecord:
-        """Push the object to ``goal`` (3,); see :class:`RunRecord` for what comes back."""
+        """Push the object to ``goal`` (3,); see :class:`RunRecord` for what comes back.
+
+        With ``options.adapt`` the planner plans with the adapted model during the run
+        and gets its own model back at the end, whatever happens."""
+        model = self.planner.model
+        adapter = OnlineAdapter(model, self.options.adapt_options) if self.options.adapt else None
+        try:
+            return self._run(goal, seed, adapter)
+        finally:
+            self.planner.model = model
+
+    def _run(self, goal, seed: int, adapter) -> RunRecord:
         opt = self.options
         t0 = time.perf_counter()
         goal = validate.pose(goal, "goal")
@@ -182,7 +203,8 @@ class Executor:
 
         def finish(reason, message=""):
             return RunRecord(reason == "goal_reached", reason, start, goal, np.asarray(pose, float), tuple(steps),
-                             tuple(plans), time.perf_counter() - t0, seed, self.planner.planner_name, message)
+                             tuple(plans), time.perf_counter() - t0, seed, self.planner.planner_name, message,
+                             None if adapter is None else adapter.summary())
 
         def replan(at):
             p = self.planner.plan(at, goal, time_limit=opt.plan_time_limit,
@@ -223,7 +245,10 @@ class Executor:
             scorer = self.planner.options.scorer
             if scorer is not None and hasattr(scorer, "advance"):
                 scorer.advance(pose, plan.controls[i])  # the scorer's memory follows the executed pushes
-            pose = np.asarray(self.observe(), float)
+            before, pose = pose, np.asarray(self.observe(), float)
+            if adapter is not None:
+                self.planner.model = adapter.update(self.spec.features(plan.controls[i][None])[0],
+                                                    se2.relative(before, pose))
             planned = plan.poses[i + 1].copy()
             dp = float(math.hypot(pose[0] - planned[0], pose[1] - planned[1]))
             da = float(abs(se2.angle_difference(pose[2], planned[2])))

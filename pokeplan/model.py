@@ -44,10 +44,11 @@ from .validate import seed as validate_seed
 __all__ = [
     "FORMAT_VERSION", "ModelConfig", "Metrics", "ForwardModel", "FitResult", "ModelError",
     "encode_features", "se2_errors", "evaluate", "fit", "search", "load_model", "split_indices",
-    "check_training_data", "check_same_object", "check_model_output", "MIN_SAMPLES",
+    "check_training_data", "check_same_object", "check_model_output", "MIN_SAMPLES", "MODEL_KINDS",
+    "read_model_file", "write_model_file", "is_model",
 ]
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: the file names its kind (mlp, physics, residual, ensemble); 1 is read as mlp
 _META_KEY = "pokeplan_model"
 MIN_SAMPLES = 50
 ACTIVATIONS = ("relu", "tanh", "elu")
@@ -162,6 +163,8 @@ class ForwardModel:
         meta: the JSON metadata (object spec, data hash, metrics, ...).
     """
 
+    kind = "mlp"
+
     def __init__(self, weights, in_low, in_high, out_mean, out_scale, config: ModelConfig, meta: dict):
         self.weights = [(np.asarray(w, np.float32), np.asarray(b, np.float32)) for w, b in weights]
         self.in_low = np.asarray(in_low, float)
@@ -242,6 +245,35 @@ class ForwardModel:
         h += self._last[1]
         return h.astype(float)
 
+    def predict_with_uncertainty(self, features) -> tuple[np.ndarray, np.ndarray]:
+        """(mean (N, 3), spread (N, 3)): one network has no spread, so the spread is zero."""
+        mean = self.predict(features)
+        return mean, np.zeros_like(mean)
+
+    def hidden_features(self, features) -> np.ndarray:
+        """The last hidden layer's activations (N, width) for features (N, 5); the output is
+        ``hidden_features(f) @ W + b`` with ``W, b = last_layer`` (meters and radians)."""
+        f = _checked_features(features)
+        h = encode_features(f).astype(np.float32)
+        for w, b in self._hidden:
+            h = self._act(h @ w + b)
+        return h.astype(float)
+
+    @property
+    def last_layer(self) -> tuple[np.ndarray, np.ndarray]:
+        """The folded output layer (W (width, 3), b (3,)), mapping hidden activations to meters and radians."""
+        return self._last[0].astype(float), self._last[1].astype(float)
+
+    def with_output_correction(self, dw, db, meta: dict | None = None) -> "ForwardModel":
+        """A copy whose output gains ``hidden_features(f) @ dw + db`` (dw (width, 3), db (3,), meters
+        and radians): the last-layer correction of online adaptation. This model is unchanged."""
+        w, b = self.weights[-1]
+        dw, db = np.asarray(dw, float), np.asarray(db, float)
+        w_new = w + (dw / self.out_scale[None, :]).T
+        b_new = b + db / self.out_scale
+        return ForwardModel([*self.weights[:-1], (w_new, b_new)], self.in_low, self.in_high, self.out_mean,
+                            self.out_scale, self.config, meta if meta is not None else self.meta)
+
     def predict_torch(self, features, device: str = "cpu") -> np.ndarray:
         """The same as :meth:`predict`, run by torch (faster for batches of 10^4 and more)."""
         import torch
@@ -269,89 +301,123 @@ class ForwardModel:
         return self._torch[1]
 
     # --- files -----------------------------------------------------------------------------------
+    def tensors(self, prefix: str = "") -> dict[str, np.ndarray]:
+        """The arrays of this network for a safetensors file, names prefixed by ``prefix``."""
+        tensors = {}
+        for i, (w, b) in enumerate(self.weights):
+            tensors[f"{prefix}layer{i}.weight"] = np.ascontiguousarray(w)
+            tensors[f"{prefix}layer{i}.bias"] = np.ascontiguousarray(b)
+        for key in ("in_low", "in_high", "out_mean", "out_scale"):
+            tensors[prefix + key] = getattr(self, key).astype(np.float64)
+        return tensors
+
     def save(self, path, inputs=()) -> Path:
         """Write the model atomically (temporary file, then rename). Refuses a path that is
         one of ``inputs``, the dataset the model was trained on (``meta["dataset"]``), or any
         existing SQLite dataset."""
-        from safetensors.numpy import save as st_save
-
-        path = check_model_output(path, inputs=(*inputs, self.meta.get("dataset")))
-        tensors = {}
-        for i, (w, b) in enumerate(self.weights):
-            tensors[f"layer{i}.weight"] = np.ascontiguousarray(w)
-            tensors[f"layer{i}.bias"] = np.ascontiguousarray(b)
-        tensors["in_low"] = self.in_low.astype(np.float64)
-        tensors["in_high"] = self.in_high.astype(np.float64)
-        tensors["out_mean"] = self.out_mean.astype(np.float64)
-        tensors["out_scale"] = self.out_scale.astype(np.float64)
-        meta = dict(self.meta, format_version=FORMAT_VERSION, config=self.config.to_dict(),
+        meta = dict(self.meta, format_version=FORMAT_VERSION, kind=self.kind, config=self.config.to_dict(),
                     layers=len(self.weights))
-        blob = st_save(tensors, metadata={_META_KEY: json.dumps(meta, sort_keys=True)})
-        return atomic_write(path, lambda fh: fh.write(blob), error=ModelError, what="model",
-                            inputs=(*inputs, self.meta.get("dataset")))
+        return write_model_file(path, self.tensors(), meta, inputs)
 
     @classmethod
     def load(cls, path) -> "ForwardModel":
-        """Read a model file; a truncated, foreign or newer-format file is a ModelError."""
-        from safetensors import SafetensorError
-        from safetensors.numpy import load as st_load
-
-        path = Path(path)
-        try:
-            is_dir, is_file = path.is_dir(), path.is_file()
-        except OSError as exc:  # the OS refuses the name (too long, ...)
-            raise ModelError(f"cannot read model file {path}: {exc.strerror}") from None
-        if is_dir:
-            raise ModelError(f"{path} is a directory, not a model file")
-        if not is_file:
-            raise ModelError(f"model file {path} does not exist")
-        try:
-            if path.stat().st_size > MAX_MODEL_BYTES:
-                raise ModelError(f"{path} is larger than {MAX_MODEL_BYTES >> 20} MB; not a pokeplan model")
-            data = path.read_bytes()
-        except OSError as exc:
-            raise ModelError(f"cannot read model file {path}: {exc.strerror}") from None
-        try:
-            tensors = st_load(data)
-            header_len = int.from_bytes(data[:8], "little")
-            header = json.loads(data[8:8 + header_len])
-        except (SafetensorError, ValueError, UnicodeDecodeError, OSError, RecursionError) as exc:
-            raise ModelError(f"{path} is not a readable model file (truncated or not safetensors: "
-                             f"{str(exc)[:80]})") from None
-        try:
-            raw = (header.get("__metadata__") or {}).get(_META_KEY)
-        except AttributeError:
-            raw = None
-        if raw is None:
-            raise ModelError(f"{path} is a safetensors file but not a pokeplan model")
-        try:
-            meta = json.loads(raw)
-        except (ValueError, RecursionError):
-            raise ModelError(f"{path}: the model metadata is not JSON") from None
-        if not isinstance(meta, dict):
-            raise ModelError(f"{path}: the model metadata is a JSON {type(meta).__name__}, not an object")
-        version = meta.get("format_version")
-        if isinstance(version, bool) or not isinstance(version, int) or not 1 <= version <= FORMAT_VERSION:
-            raise ModelError(f"{path} has model format {version!r:.20}; this pokeplan reads up to {FORMAT_VERSION} "
-                             "(upgrade pokeplan)")
-        try:
-            cfg = meta["config"]
-            if not isinstance(cfg, dict) or not isinstance(cfg.get("hidden"), list):
-                raise TypeError("config must be an object with a list 'hidden'")
-            config = ModelConfig(**{**cfg, "hidden": tuple(cfg["hidden"])})
-            layers = meta["layers"]
-            if isinstance(layers, bool) or not isinstance(layers, int) or not 1 <= layers <= MAX_DEPTH + 1:
-                raise ValueError(f"'layers' is {layers!r:.20}")
-            if not isinstance(meta.get("object", {}), dict):
-                raise TypeError("'object' must be an object description")
-            weights = [(tensors[f"layer{i}.weight"], tensors[f"layer{i}.bias"]) for i in range(layers)]
-            model = cls(weights, tensors["in_low"], tensors["in_high"], tensors["out_mean"], tensors["out_scale"],
-                        config, {k: v for k, v in meta.items() if k not in ("config", "layers", "format_version")})
-        except ModelError as exc:
-            raise ModelError(f"{path}: {exc}") from None
-        except (KeyError, TypeError, ValueError) as exc:  # InvalidArgument(Type) included
-            raise ModelError(f"{path}: model file is incomplete or malformed ({str(exc)[:100]})") from None
+        """Read a one-network model file; a truncated, foreign or newer-format file is a ModelError,
+        and so is a file of another kind (read those with :func:`load_model`)."""
+        model = read_model_file(path)
+        if not isinstance(model, ForwardModel):
+            raise ModelError(f"{path} holds a {model.kind} model, not one network; read it with load_model")
         return model
+
+    @classmethod
+    def from_parts(cls, tensors: dict, meta: dict, prefix: str = "") -> "ForwardModel":
+        """A network from a file's tensors and its own metadata (``config``, ``layers``)."""
+        cfg = meta["config"]
+        if not isinstance(cfg, dict) or not isinstance(cfg.get("hidden"), list):
+            raise TypeError("config must be an object with a list 'hidden'")
+        config = ModelConfig(**{**cfg, "hidden": tuple(cfg["hidden"])})
+        layers = meta["layers"]
+        if isinstance(layers, bool) or not isinstance(layers, int) or not 1 <= layers <= MAX_DEPTH + 1:
+            raise ValueError(f"'layers' is {layers!r:.20}")
+        if not isinstance(meta.get("object", {}), dict):
+            raise TypeError("'object' must be an object description")
+        weights = [(tensors[f"{prefix}layer{i}.weight"], tensors[f"{prefix}layer{i}.bias"]) for i in range(layers)]
+        return cls(weights, *(tensors[prefix + k] for k in ("in_low", "in_high", "out_mean", "out_scale")), config,
+                   {k: v for k, v in meta.items() if k not in ("config", "layers", "format_version", "kind")})
+
+
+MODEL_KINDS = ("mlp", "physics", "residual", "ensemble")
+
+
+def write_model_file(path, tensors: dict, meta: dict, inputs=()) -> Path:
+    """Write ``tensors`` and the JSON ``meta`` as one safetensors model file, atomically; refuses
+    ``inputs``, the dataset named in ``meta["dataset"]`` and any existing SQLite file."""
+    from safetensors.numpy import save as st_save
+
+    path = check_model_output(path, inputs=(*inputs, meta.get("dataset")))
+    blob = st_save(tensors, metadata={_META_KEY: json.dumps(meta, sort_keys=True)})
+    return atomic_write(path, lambda fh: fh.write(blob), error=ModelError, what="model",
+                        inputs=(*inputs, meta.get("dataset")))
+
+
+def read_model_file(path):
+    """Read any model file: the kind its metadata names (``mlp`` when it names none, as format 1
+    files do) decides the class. A truncated, foreign, newer-format or unknown-kind file is a
+    one-line ModelError."""
+    from safetensors import SafetensorError
+    from safetensors.numpy import load as st_load
+
+    path = Path(path)
+    try:
+        is_dir, is_file = path.is_dir(), path.is_file()
+    except OSError as exc:  # the OS refuses the name (too long, ...)
+        raise ModelError(f"cannot read model file {path}: {exc.strerror}") from None
+    if is_dir:
+        raise ModelError(f"{path} is a directory, not a model file")
+    if not is_file:
+        raise ModelError(f"model file {path} does not exist")
+    try:
+        if path.stat().st_size > MAX_MODEL_BYTES:
+            raise ModelError(f"{path} is larger than {MAX_MODEL_BYTES >> 20} MB; not a pokeplan model")
+        data = path.read_bytes()
+    except OSError as exc:
+        raise ModelError(f"cannot read model file {path}: {exc.strerror}") from None
+    try:
+        tensors = st_load(data)
+        header_len = int.from_bytes(data[:8], "little")
+        header = json.loads(data[8:8 + header_len])
+    except (SafetensorError, ValueError, UnicodeDecodeError, OSError, RecursionError) as exc:
+        raise ModelError(f"{path} is not a readable model file (truncated or not safetensors: "
+                         f"{str(exc)[:80]})") from None
+    try:
+        raw = (header.get("__metadata__") or {}).get(_META_KEY)
+    except AttributeError:
+        raw = None
+    if raw is None:
+        raise ModelError(f"{path} is a safetensors file but not a pokeplan model")
+    try:
+        meta = json.loads(raw)
+    except (ValueError, RecursionError):
+        raise ModelError(f"{path}: the model metadata is not JSON") from None
+    if not isinstance(meta, dict):
+        raise ModelError(f"{path}: the model metadata is a JSON {type(meta).__name__}, not an object")
+    version = meta.get("format_version")
+    if isinstance(version, bool) or not isinstance(version, int) or not 1 <= version <= FORMAT_VERSION:
+        raise ModelError(f"{path} has model format {version!r:.20}; this pokeplan reads up to {FORMAT_VERSION} "
+                         "(upgrade pokeplan)")
+    kind = meta.get("kind", "mlp")
+    if kind not in MODEL_KINDS:
+        raise ModelError(f"{path} holds a model of unknown kind {kind!r:.30}; this pokeplan reads "
+                         f"{', '.join(MODEL_KINDS)} (upgrade pokeplan)")
+    try:
+        if kind == "mlp":
+            return ForwardModel.from_parts(tensors, meta)
+        from .composite import CompositeModel
+
+        return CompositeModel.from_parts(tensors, meta)
+    except ModelError as exc:
+        raise ModelError(f"{path}: {exc}") from None
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:  # InvalidArgument(Type) included
+        raise ModelError(f"{path}: model file is incomplete or malformed ({str(exc)[:100]})") from None
 
 
 def check_model_output(path, inputs=()) -> Path:
@@ -437,9 +503,17 @@ def default_models_dir() -> Path:
     return here.parent / "models"
 
 
-def load_model(name_or_path) -> ForwardModel:
-    """A model by shipped name (``"box_uniform"``) or by file path."""
-    if isinstance(name_or_path, ForwardModel):
+def is_model(obj) -> bool:
+    """True for a forward model of any kind (a network or a :class:`pokeplan.composite.CompositeModel`)."""
+    from .composite import CompositeModel
+
+    return isinstance(obj, (ForwardModel, CompositeModel))
+
+
+def load_model(name_or_path):
+    """A model of any kind by shipped name (``"box_uniform"``) or by file path; a model object
+    is returned as it is."""
+    if is_model(name_or_path):
         return name_or_path
     if not isinstance(name_or_path, (str, Path)) or not str(name_or_path):
         raise InvalidArgumentType(f"a model must be a ForwardModel, a shipped name or a .safetensors path, got "
@@ -450,13 +524,13 @@ def load_model(name_or_path) -> ForwardModel:
     except OSError:
         exists = False
     if p.suffix == ".safetensors" or exists or os.sep in str(name_or_path):
-        return ForwardModel.load(p)
+        return read_model_file(p)
     shipped = default_models_dir() / f"{name_or_path}.safetensors"
     if not shipped.is_file():
         names = sorted(f.stem for f in default_models_dir().glob("*.safetensors"))
         raise ModelError(f"unknown model {str(name_or_path)!r}; shipped: {', '.join(names) or 'none'} "
                          "(or give a .safetensors path)")
-    return ForwardModel.load(shipped)
+    return read_model_file(shipped)
 
 
 # --- training --------------------------------------------------------------------------------------
@@ -597,16 +671,26 @@ def _train_network(x_tr, y_tr, x_va, y_va, out_mean, out_scale, config: ModelCon
 
 def fit(features, targets, config: ModelConfig | None = None, seed: int = 0, object_spec: dict | None = None,
         object_ids=None, progress: Callable[[int, float, float], None] | None = None,
-        extra_meta: dict | None = None, score_test: bool = True) -> FitResult:
+        extra_meta: dict | None = None, score_test: bool = True, members: int = 1, prior=None) -> FitResult:
     """Train a forward model on explored samples.
 
     Args:
         features: (N, 5) push features. targets: (N, 3) displacements.
         config: architecture and training settings. seed: split and initialisation.
         object_spec: the object's ``ObjectSpec.to_dict()``, stored in the model.
-        progress: called after every epoch with (epoch, train loss, validation loss).
+        progress: called after every epoch with (epoch, train loss, validation loss)
+            (for every member in turn when ``members`` > 1).
         score_test: compute the test metrics and reference predictors (the
             search turns this off for its trials: they see only validation).
+        members: networks to train. One gives a :class:`ForwardModel`; K > 1 an
+            ensemble (:class:`pokeplan.composite.CompositeModel`) whose members each
+            train on a bootstrap resample of the training split, from their own
+            initialisation seed, with early stopping on the shared validation split.
+        prior: a physics model (:class:`pokeplan.physics.QuasiStaticModel`): the
+            networks learn the residual ``target - prior.predict(features)`` and the
+            result is a ``residual`` model predicting prior + networks.
+    The test split is the same for every kind and member count (it depends only on
+    ``seed`` and N), so the kinds' test metrics compare.
     """
     import torch
 
@@ -615,8 +699,11 @@ def fit(features, targets, config: ModelConfig | None = None, seed: int = 0, obj
         raise InvalidArgumentType(f"config must be a ModelConfig, got {type(config).__name__}")
     config.check_trainable()
     seed = validate_seed(seed)
+    members = integer(members, "members", 1, 64)
     if progress is not None and not callable(progress):
         raise InvalidArgumentType(f"progress must be a callable or None, got {type(progress).__name__}")
+    if prior is not None and not callable(getattr(prior, "predict", None)):
+        raise InvalidArgumentType(f"prior must be a physics model with predict(), got {type(prior).__name__}")
     _check_object_ids(object_ids)
     features, targets = _as_float_arrays(features, targets)
     check_training_data(features, targets, object_ids)
@@ -626,13 +713,27 @@ def fit(features, targets, config: ModelConfig | None = None, seed: int = 0, obj
     lo, hi = x[tr].min(axis=0), x[tr].max(axis=0)
     span = np.where(hi - lo > 1e-12, hi - lo, 1.0)
     xn = 2.0 * (x - lo) / span - 1.0
-    mean, scale = targets[tr].mean(axis=0), targets[tr].std(axis=0)
+    goal = targets
+    if prior is not None:
+        goal = targets - prior.predict(features)
+        goal[:, 2] = se2.wrap_angle(goal[:, 2])
+    mean, scale = goal[tr].mean(axis=0), goal[tr].std(axis=0)
     scale = np.where(scale > 1e-12, scale, 1.0)
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # a 100-unit MLP trains faster on one thread
+    nets = []
     try:
-        weights, tc, vc, best_epoch, best = _train_network(xn[tr], targets[tr], xn[va], targets[va], mean, scale,
-                                                           config, seed, progress)
+        for k in range(members):
+            idx, member_seed = tr, seed
+            if members > 1:  # bootstrap resample and own initialisation
+                idx = np.sort(np.random.default_rng([seed, k, 1]).choice(tr, len(tr), replace=True))
+                member_seed = int(np.random.SeedSequence([seed, k]).generate_state(1)[0])
+            weights, c_tr, c_va, e_best, v_best = _train_network(xn[idx], goal[idx], xn[va], goal[va], mean, scale,
+                                                                 config, member_seed, progress)
+            if k == 0:
+                tc, vc, best_epoch, best = c_tr, c_va, e_best, v_best
+            nets.append(ForwardModel(weights, lo, hi, mean, scale, config,
+                                     {"best_epoch": e_best, "best_validation_loss": v_best, "seed": member_seed}))
     finally:
         torch.set_num_threads(threads)
     meta = {
@@ -646,7 +747,15 @@ def fit(features, targets, config: ModelConfig | None = None, seed: int = 0, obj
         "best_validation_loss": best,
         **(extra_meta or {}),
     }
-    model = ForwardModel(weights, lo, hi, mean, scale, config, meta)
+    if members == 1 and prior is None:
+        model = ForwardModel(nets[0].weights, lo, hi, mean, scale, config, meta)
+    else:
+        from .composite import CompositeModel
+
+        model = CompositeModel(prior, nets, meta)
+        if members > 1:
+            model.meta["ensemble"] = {"members": members, "resampling": "bootstrap of the training split",
+                                      "seeds": "SeedSequence([seed, k])"}
     if not score_test:
         return FitResult(model, tc, vc, best_epoch, best, None, {}, time.perf_counter() - t0, None, None)
     pred = model.predict(features[te])

@@ -478,8 +478,12 @@ def builtin_object_names() -> list[str]:
     return sorted(p.name[:-5] for p in files if p.name.endswith(".toml"))
 
 
+PROTOCOL_NAME_RE = re.compile(r"pn_(polygon|ellipse)_\d\d")
+
+
 def load_object(name_or_path) -> ObjectSpec:
-    """An object spec by built-in name (``"box_uniform"``) or TOML file path; an
+    """An object spec by built-in name (``"box_uniform"``, or one of Push-Net's protocol prisms
+    ``pn_polygon_01..12`` and ``pn_ellipse_01..12``, uniform) or TOML file path; an
     :class:`ObjectSpec` is returned as it is."""
     if isinstance(name_or_path, ObjectSpec):
         return name_or_path
@@ -492,10 +496,17 @@ def load_object(name_or_path) -> ObjectSpec:
         if not _is_file(path):
             raise ObjectSpecError(f"object file {text_name} does not exist")
         return _spec_from_toml(read_text(path, "object file", ObjectSpecError), str(path), base=path.parent)
+    if PROTOCOL_NAME_RE.fullmatch(text_name):
+        from .protocol import protocol_object
+
+        try:
+            return protocol_object(text_name)
+        except ValueError:
+            pass
     if text_name not in builtin_object_names():
         raise ObjectSpecError(
-            f"unknown object {text_name!r}; built-ins: {', '.join(builtin_object_names())}"
-            " (or give a .toml path)"
+            f"unknown object {text_name!r:.70}; built-ins: {', '.join(builtin_object_names())}, and the protocol "
+            "prisms pn_polygon_01..12, pn_ellipse_01..12 (or give a .toml path)"
         )
     res = resources.files("pokeplan").joinpath("builtin_objects", text_name + ".toml")
     return _spec_from_toml(res.read_text(), f"builtin:{text_name}", base=None)

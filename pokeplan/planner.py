@@ -143,6 +143,10 @@ class PlannerOptions:
     ``rank(pose, target, controls (k, 3)) -> (k,)`` (lower is better) that ranks
     the candidates instead of the model's predicted distance, e.g.
     :class:`pokeplan.pushnet.policy.PushNetScorer`; the model still propagates.
+    risk: score penalty per unit of the model's predicted spread (an ensemble's
+    std: ``spread_x + spread_y + orientation_weight * spread_theta``, meters), so
+    plans prefer pushes the model is sure of; 0 ignores it (a model without
+    members has no spread).
     """
 
     k: int = 32
@@ -159,6 +163,7 @@ class PlannerOptions:
     clearance: float = 0.005
     obstacle_margin: float = 0.005
     shortcut: bool = True
+    risk: float = 0.0
     scorer: object = field(default=None, compare=False, repr=False)
 
     def __post_init__(self):
@@ -178,6 +183,7 @@ class PlannerOptions:
         number(self.pusher_radius, "pusher_radius", 0.0, 0.1, low_open=True, unit="m")
         number(self.clearance, "clearance", 0.0, 0.1, unit="m")
         number(self.obstacle_margin, "obstacle_margin", 0.0, 0.1, unit="m")
+        number(self.risk, "risk", 0.0, 1000.0)
         if not isinstance(self.shortcut, bool):
             raise InvalidArgumentType(f"shortcut must be True or False, got {self.shortcut!r:.20}")
         if self.scorer is not None and not callable(getattr(self.scorer, "rank", None)):
@@ -252,11 +258,18 @@ class _Problem:
         self.model, self.spec, self.checker, self.goal, self.options = model, spec, checker, goal, options
         self.start = np.asarray(start, float)
         self.perimeter = spec.contour.perimeter
+        self._spread_weights = np.array([1.0, 1.0, options.orientation_weight]) * options.risk
+        self.uses_risk = options.risk > 0 and len(getattr(model, "members", ())) > 1
 
     def successors(self, pose, controls):
         """Predicted next poses (N, 3) for controls (N, 3) applied at pose (3,)."""
         disp = self.model.predict(self.spec.features(controls))
         return se2.compose(pose, disp)
+
+    def successors_with_risk(self, pose, controls):
+        """Predicted next poses (N, 3) and the risk penalty (N,) of each control (see PlannerOptions.risk)."""
+        disp, spread = self.model.predict_with_uncertainty(self.spec.features(controls))
+        return se2.compose(pose, disp), spread @ self._spread_weights
 
     def build_plan(self, poses, controls, status, elapsed, tree_states, tree_parents, seed, name) -> Plan:
         poses = np.asarray(poses, float).reshape(-1, 3)
@@ -326,11 +339,14 @@ def _make_kayser_class(ob, oc):
             low, high = o.bounds.low, o.bounds.high
             cand = low + (high - low) * self.rng.random((o.k, 3))
             cand[:, 0] = np.minimum(cand[:, 0], np.nextafter(1.0, 0.0))
-            nxt = pr.successors(pose, cand)
-            if o.scorer is not None:
-                score = _scores(o.scorer.rank(pose, target, cand), o.k)
+            if pr.uses_risk:
+                nxt, penalty = pr.successors_with_risk(pose, cand)
             else:
-                score = se2.distance(nxt, target, o.orientation_weight)
+                nxt, penalty = pr.successors(pose, cand), 0.0
+            if o.scorer is not None:
+                score = _scores(o.scorer.rank(pose, target, cand), o.k) + penalty
+            else:
+                score = se2.distance(nxt, target, o.orientation_weight) + penalty
             s_in = self.controls[node, 0]
             if o.contact_weight > 0 and not math.isnan(s_in):
                 ds = np.abs(cand[:, 0] - s_in)

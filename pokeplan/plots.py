@@ -138,13 +138,16 @@ def plot_fit(result, path, title: str = "", inputs=()):
     plt = _pyplot()
     fig, axes = plt.subplots(1, 4, figsize=(17, 4.3))
     ax = axes[0]
-    ax.plot(result.train_loss, label="train")
-    ax.plot(result.val_loss, label="validation")
-    ax.axvline(result.best_epoch, color="k", ls=":", lw=0.8, label=f"best epoch {result.best_epoch}")
-    ax.set_yscale("log")
+    if result.train_loss:
+        ax.plot(result.train_loss, label="train")
+        ax.plot(result.val_loss, label="validation")
+        ax.axvline(result.best_epoch, color="k", ls=":", lw=0.8, label=f"best epoch {result.best_epoch}")
+        ax.set_yscale("log")
+        ax.legend(fontsize=8)
+    else:  # a physics model: least squares, no epochs
+        ax.text(0.5, 0.5, "least squares fit\n(no epochs)", ha="center", va="center", transform=ax.transAxes)
     ax.set_xlabel("epoch")
     ax.set_ylabel("SE(2) loss")
-    ax.legend(fontsize=8)
     _prediction_panels(axes[1:], result.test_predictions, result.test_targets)
     fig.suptitle(title)
     _save(fig, path, inputs)

@@ -37,6 +37,7 @@ __all__ = ["protocol_objects", "protocol_object", "ProtocolTrial", "protocol_tri
            "COMS", "ORIENTATIONS"]
 
 COMS = 5
+ROW_KEYS = {"key": str, "policy": str, "task": str, "object": str, "repeat": int, "success": bool, "pushes": int}
 ORIENTATIONS = (0.0, math.pi / 2, math.pi, 3 * math.pi / 2)
 # Push-Net's Table I (all objects, re-positioning and re-orientation together): success %, steps
 PAPER = {"Push-Net": (97.88, 9.05), "Push-Net-sim": (95.83, 9.70), "Push-Net-nomem": (74.40, 12.50),
@@ -165,13 +166,16 @@ def _stats(rates, steps, n) -> dict:
 
 
 def run_protocol(trials, policy: str = "kayser", models_dir=None, max_pushes: int = 25, world=None,
-                 realism=None, pushnet=None, progress=None, workers: int = 1) -> list[dict]:
+                 realism=None, pushnet=None, progress=None, workers: int = 1, adapt: bool = False) -> list[dict]:
     """Run ``trials`` (from :func:`protocol_trials`) for one policy; returns rows in the trials' order.
 
     The Kayser policies plan with ``models_dir/NAME.safetensors``, the model of the uniform
     prism NAME; success is Push-Net's criterion (5 cm radius, 10 degrees, ``max_pushes``).
     ``workers`` > 1 runs trials in that many processes (``world`` must then be None or a
-    ``"module:function"`` string, which each process resolves).
+    ``"module:function"`` string, which each process resolves). ``adapt``: the Kayser
+    policies adapt their model to each run's pushes (:mod:`pokeplan.adapt`). The planner
+    plans into the region of :func:`pokeplan.bench._planner_tolerance` (tighter than the
+    success region, and free in the dimension a task ignores), as the bench does.
     """
     import multiprocessing as mp
 
@@ -184,8 +188,10 @@ def run_protocol(trials, policy: str = "kayser", models_dir=None, max_pushes: in
         raise InvalidArgument("trials must be ProtocolTrials (from protocol_trials)")
     if policy.startswith("kayser") and models_dir is None:
         raise InvalidArgument("models_dir is needed for the Kayser policy: one model per uniform prism")
+    if not isinstance(adapt, bool):
+        raise InvalidArgument(f"adapt must be True or False, got {adapt!r:.20}")
     jobs = [(t, policy, None if models_dir is None else str(models_dir), max_pushes, world, realism,
-             None if pushnet is None else str(pushnet)) for t in trials]
+             None if pushnet is None else str(pushnet), adapt) for t in trials]
     if workers == 1:
         results = map(_run_one, jobs)
         pool = None
@@ -209,18 +215,20 @@ def _run_one(job) -> dict:
     """One protocol trial as a JSON-able row (a process entry point)."""
     from pathlib import Path
 
-    from .bench import TOLERANCES, _success_tolerance, simulate_run
+    from .bench import TOLERANCES, _planner_tolerance, _success_tolerance, simulate_run
     from .errors import PokeplanError
     from .execute import ExecutionOptions
 
-    t, policy, models_dir, max_pushes, world, realism, pushnet = job
+    t, policy, models_dir, max_pushes, world, realism, pushnet, adapt = job
     model = Path(models_dir) / f"{t.object}.safetensors" if policy.startswith("kayser") else "box_uniform"
     try:  # "box_uniform" is unused by GRP and Push-Net (they need no forward model)
         rec = simulate_run(t.goal, t.start, protocol_object(t.object, t.com), model, None, policy, t.task,
                            seed=t.repeat, success_tolerance=_success_tolerance(t.task, TOLERANCES["pushnet"]),
-                           options=ExecutionOptions(max_pushes=max_pushes), world=world, realism=realism,
+                           plan_tolerance=_planner_tolerance(t.task, TOLERANCES["pushnet"]),
+                           options=ExecutionOptions(max_pushes=max_pushes, adapt=adapt and policy.startswith("kayser")),
+                           world=world, realism=realism,
                            pushnet=pushnet)
-        row = {"success": rec.success, "reason": rec.reason, "pushes": rec.num_pushes}
+        row = {"success": rec.success, "reason": rec.reason, "pushes": rec.num_pushes, "replans": rec.num_replans}
     except PokeplanError as exc:
         row = {"success": False, "reason": "error", "pushes": 0, "error": str(exc)}
     return {"key": t.key, "policy": policy, "task": t.task, "object": t.object, "com_index": t.com_index,

@@ -1,0 +1,93 @@
+"""Closed loop with the wrong model, with and without online adaptation, side by side.
+
+Usage (from the repository root):
+    python experiments/bench_adapt.py [--trials 20] [--seed 0] [--workers 2] [--model box_uniform]
+        [--objects box_uniform,box_biased,box_corner] [--methods none,auto] [--scene u_trap]
+        [--out experiments/results/bench_adapt.json]
+
+Every object in ``--objects`` is simulated in PyBullet and planned for with ``--model`` (a model of
+the uniform box: box_biased and box_corner have their centre of mass elsewhere, which the model
+does not know). Each trial is Push-Net's "both" task (a goal position and orientation, ±5 cm /
+±10°, at most 25 pushes) from the bench's seeded goals; with ``--scene`` the fixed query of that
+scene instead (60 pushes). For each method (``none``: no adaptation; ``auto``, ``physics``,
+``last_layer``: :mod:`pokeplan.adapt`) the same trials run, and the JSON reports per object and
+method: success rate, pushes and replans per run (mean over all runs), and planning time per
+(re)plan call.
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _results import save  # noqa: E402
+
+
+def run_one(job):
+    from pokeplan.adapt import AdaptOptions
+    from pokeplan.bench import SCENE_PUSH_BUDGET, SCENE_QUERIES, TOLERANCES, _planner_tolerance, simulate_run
+    from pokeplan.execute import ExecutionOptions
+
+    obj, model, method, goal, start, seed, scene = job
+    budget = SCENE_PUSH_BUDGET if scene else 25
+    opts = ExecutionOptions(max_pushes=budget, adapt=method != "none",
+                            adapt_options=None if method == "none" else AdaptOptions(method=method))
+    tol = TOLERANCES["pushnet"]
+    rec = simulate_run(goal, start, obj, model, scene, "kayser", "both", seed=seed, success_tolerance=tol,
+                       plan_tolerance=_planner_tolerance("both", tol), options=opts)
+    calls = len(rec.plans)
+    return {"object": obj, "method": method, "seed": seed, "success": rec.success, "pushes": rec.num_pushes,
+            "replans": rec.num_replans, "plan_calls": calls,
+            "plan_time_per_call_s": sum(p.planning_time_s for p in rec.plans) / max(calls, 1),
+            "adaptation": rec.adaptation}
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--trials", type=int, default=20)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--model", default="box_uniform")
+    ap.add_argument("--objects", default="box_uniform,box_biased,box_corner")
+    ap.add_argument("--methods", default="none,auto")
+    ap.add_argument("--scene", default=None)
+    ap.add_argument("--out", default="experiments/results/bench_adapt.json")
+    args = ap.parse_args()
+    from pokeplan.bench import SCENE_QUERIES, make_trials
+
+    objects, methods = args.objects.split(","), args.methods.split(",")
+    if args.scene:
+        start, goal = SCENE_QUERIES[args.scene]
+        queries = [(goal, start, args.seed + i) for i in range(args.trials)]
+    else:
+        trials = make_trials(["both"], [args.model], args.trials, seed=args.seed)
+        queries = [(t.goal, t.start, t.index) for t in trials]
+    jobs = [(o, args.model, m, g, s, seed, args.scene) for o in objects for m in methods for g, s, seed in queries]
+    t0 = time.perf_counter()
+    with mp.get_context("spawn").Pool(args.workers) as pool:
+        rows = pool.map(run_one, jobs, chunksize=1)
+    summary = {}
+    for o in objects:
+        for m in methods:
+            rs = [r for r in rows if r["object"] == o and r["method"] == m]
+            summary[f"{o}|{m}"] = {
+                "runs": len(rs), "success_pct": 100.0 * np.mean([r["success"] for r in rs]),
+                "pushes_per_run": float(np.mean([r["pushes"] for r in rs])),
+                "replans_per_run": float(np.mean([r["replans"] for r in rs])),
+                "plan_time_per_call_s": float(np.mean([r["plan_time_per_call_s"] for r in rs])),
+            }
+            s = summary[f"{o}|{m}"]
+            print(f"{o:12s} {m:10s} success {s['success_pct']:5.1f}%  pushes {s['pushes_per_run']:5.2f}  "
+                  f"replans {s['replans_per_run']:5.2f}  plan {s['plan_time_per_call_s'] * 1000:6.1f} ms/call",
+                  flush=True)
+    save(args.out, {"summary": summary, "rows": rows, "seconds": time.perf_counter() - t0})
+
+
+if __name__ == "__main__":
+    main()

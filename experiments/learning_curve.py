@@ -1,0 +1,110 @@
+"""Held-out error against the number of training pushes, for each kind of model.
+
+Usage (from the repository root):
+    python experiments/learning_curve.py [--object box_uniform] [--sizes 50,100,200,400,800,1600,3000]
+        [--seeds 0,1,2] [--kinds mlp,physics,residual] [--test-samples 1000]
+        [--out experiments/results/learning_curve.json] [--plot experiments/results/learning_curve.png]
+
+For every seed, one random exploration of ``max(sizes)`` pushes in PyBullet (``data/curve/OBJECT_sSEED.sqlite``,
+resumed when it exists); a model of each kind is trained on its first N pushes (what a robot has
+after N pushes), with the usual 70/15/15 split of those N. Every point is scored on the same
+held-out set of fresh pushes (``--test-samples`` from an exploration with seed 1000), never seen
+in training. The JSON holds every (kind, N, seed) score and the mean and spread over seeds; the
+plot shows the mean with the min-max band.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _results import save  # noqa: E402
+
+
+def _explored(spec, n, seed, folder):
+    from pokeplan.dataset import Dataset
+    from pokeplan.explore import explore
+
+    path = Path(folder) / f"{spec.name}_s{seed}.sqlite"
+    explore(spec, n, path, seed=seed, workers=1)
+    with Dataset.open(path) as ds:
+        a = ds.arrays()
+    return a["features"][:n], a["displacement"][:n]
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--object", default="box_uniform")
+    ap.add_argument("--sizes", default="50,100,200,400,800,1600,3000")
+    ap.add_argument("--seeds", default="0,1,2")
+    ap.add_argument("--kinds", default="mlp,physics,residual")
+    ap.add_argument("--test-samples", type=int, default=1000)
+    ap.add_argument("--data-dir", default="data/curve")
+    ap.add_argument("--out", default="experiments/results/learning_curve.json")
+    ap.add_argument("--plot", default="experiments/results/learning_curve.png")
+    args = ap.parse_args()
+    from pokeplan.composite import fit_model
+    from pokeplan.model import Metrics, ModelConfig
+    from pokeplan.objects import load_object
+
+    spec = load_object(args.object)
+    sizes = [int(s) for s in args.sizes.split(",")]
+    seeds = [int(s) for s in args.seeds.split(",")]
+    kinds = args.kinds.split(",")
+    Path(args.data_dir).mkdir(parents=True, exist_ok=True)
+    f_test, y_test = _explored(spec, args.test_samples, 1000, args.data_dir)
+    rows = []
+    for seed in seeds:
+        f_all, y_all = _explored(spec, max(sizes), seed, args.data_dir)
+        for n in sizes:
+            for kind in kinds:
+                t0 = time.perf_counter()
+                res = fit_model(f_all[:n], y_all[:n], kind, spec, ModelConfig(), seed=seed)
+                m = Metrics.of(res.model.predict(f_test), y_test, 0.5)
+                rows.append({"kind": kind, "n": n, "seed": seed, "translation_mm": m.translation_error_m * 1000,
+                             "angle_rad": m.angle_error_rad, "se2": m.se2_error,
+                             "seconds": time.perf_counter() - t0})
+                print(f"{kind:9s} n={n:5d} seed={seed} {rows[-1]['translation_mm']:6.2f} mm "
+                      f"{rows[-1]['angle_rad']:.4f} rad  ({rows[-1]['seconds']:.1f} s)", flush=True)
+    summary = {}
+    for kind in kinds:
+        for n in sizes:
+            rs = [r for r in rows if r["kind"] == kind and r["n"] == n]
+            summary[f"{kind}|{n}"] = {k: {"mean": float(np.mean([r[k] for r in rs])),
+                                          "min": float(np.min([r[k] for r in rs])),
+                                          "max": float(np.max([r[k] for r in rs]))}
+                                      for k in ("translation_mm", "angle_rad", "se2")}
+    save(args.out, {"object": args.object, "test_samples": len(f_test), "summary": summary, "rows": rows})
+    if args.plot:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+        for ax, key, label in ((axes[0], "translation_mm", "translation error (mm)"),
+                               (axes[1], "angle_rad", "angle error (rad)")):
+            for kind in kinds:
+                s = [summary[f"{kind}|{n}"][key] for n in sizes]
+                ax.plot(sizes, [v["mean"] for v in s], marker="o", label=kind)
+                ax.fill_between(sizes, [v["min"] for v in s], [v["max"] for v in s], alpha=0.2)
+            ax.set_xscale("log")
+            ax.set_yscale("log")
+            ax.set_xlabel("training pushes")
+            ax.set_ylabel(label)
+            ax.grid(True, which="both", alpha=0.3)
+            ax.legend()
+        fig.suptitle(f"{args.object}: held-out error on {len(f_test)} fresh pushes, mean and range over "
+                     f"{len(seeds)} seeds")
+        fig.tight_layout()
+        fig.savefig(args.plot, dpi=110)
+        print(f"wrote {args.plot}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,280 @@
+"""Online adaptation: the pushes a run executes update its forward model for the rest of the run.
+
+A model trained on one object is often used on a slightly different one: the
+same box with its centre of mass elsewhere, a real object nobody weighed. Then
+every push lands away from the plan and the executor replans after most
+pushes. :class:`OnlineAdapter` keeps the last ``window`` executed pushes with
+their observed displacements and returns a corrected copy of the model after
+each one (the model it started from is never changed, and nothing is written
+to a file):
+
+- ``physics``: explain the observed errors by a change of the quasi-static
+  model's parameters (limit-surface scale, pusher friction, centre of mass;
+  :mod:`pokeplan.physics`). The physics model of the start model is its prior
+  (``physics`` and ``residual`` kinds) or, for networks, a physics model fitted
+  once to the network's own predictions (cached per model). With the Jacobian
+  ``J`` of the physics prediction with respect to the parameters at the
+  executed pushes, a few Gauss-Newton steps (relinearised at each, from the
+  last push's estimate) minimise ``sum |e|_W^2 + |theta - theta0|_P^2`` with
+  ``e`` the predicted minus observed displacement, ``W`` the inverse squared
+  observation ``noise`` and ``P`` the inverse squared ``prior_sigma``. The correction ``physics(theta + dtheta) -
+  physics(theta)`` is then distilled into the networks' output layer by ridge
+  regression on a fixed set of synthetic pushes, so planning costs what it cost
+  before (a physics-only model gets the new parameters). A wrong centre of mass
+  is a global change of a few parameters, so a handful of pushes corrects the
+  prediction of every push, not only of pushes like those executed.
+- ``last_layer``: a Bayesian linear correction of the output layer alone, i.e.
+  Gaussian-process regression of the observed errors with the linear kernel of
+  the last hidden layer's activations (prior std ``correction_scale``, noise
+  ``noise``); it corrects pushes similar, in the network's own features, to
+  those executed.
+- ``auto``: ``physics``.
+
+Displacements are in the object frame before the push (m, rad), as the models
+predict them.
+"""
+
+from __future__ import annotations
+
+import math
+import weakref
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import InvalidArgument, InvalidArgumentType
+from .validate import integer, number
+
+__all__ = ["AdaptOptions", "OnlineAdapter", "ADAPT_METHODS"]
+
+ADAPT_METHODS = ("auto", "physics", "last_layer")
+
+
+@dataclass(frozen=True)
+class AdaptOptions:
+    """How a run adapts its model.
+
+    method: one of ``ADAPT_METHODS``. window: the most recent pushes used.
+    prior_sigma: std of the physics parameters' prior around the trained values
+    (limit-surface scale, pusher friction, centre of mass x and y in m).
+    correction_scale, noise: (m, rad) prior std of the last-layer correction and
+    the observation noise of a displacement.
+    """
+
+    method: str = "auto"
+    window: int = 30
+    prior_sigma: tuple[float, float, float, float] = (0.3, 0.15, 0.02, 0.02)
+    correction_scale: tuple[float, float] = (0.005, 0.05)
+    noise: tuple[float, float] = (0.003, 0.03)
+
+    def __post_init__(self):
+        if self.method not in ADAPT_METHODS:
+            raise InvalidArgument(f"adapt method must be one of {', '.join(ADAPT_METHODS)}, got {self.method!r:.30}")
+        integer(self.window, "window", 1, 10_000)
+        for name, vals, n in (("prior_sigma", self.prior_sigma, 4), ("correction_scale", self.correction_scale, 2),
+                              ("noise", self.noise, 2)):
+            if not isinstance(vals, (tuple, list)) or len(vals) != n:
+                raise InvalidArgumentType(f"{name} must be {n} numbers")
+            for v in vals:
+                number(v, name, 0.0, 10.0, low_open=True)
+
+
+class OnlineAdapter:
+    """Adapts ``model`` to the pushes of one run.
+
+    Args:
+        model: the model the run starts with (any kind); it is never modified.
+        options: :class:`AdaptOptions`.
+    """
+
+    def __init__(self, model, options: AdaptOptions | None = None):
+        if options is not None and not isinstance(options, AdaptOptions):
+            raise InvalidArgumentType(f"options must be AdaptOptions, got {type(options).__name__}")
+        self.options = options or AdaptOptions()
+        self.initial = model
+        prior = getattr(model, "prior", None)
+        method = self.options.method
+        if method == "auto":
+            method = "physics"
+        if method == "last_layer" and not _networks(model):
+            raise InvalidArgument("adapt method 'last_layer' needs a model with networks; a physics model "
+                                  "adapts with method 'physics'")
+        self.method = method
+        self.model = model
+        self._features: list[np.ndarray] = []
+        self._targets: list[np.ndarray] = []
+        self.updates = 0
+        self.last_info: dict = {}
+        if method == "physics":
+            self._physics0 = prior if prior is not None else physics_proxy(model)
+            self._synthetic = _synthetic_pushes(self._physics0.contour)
+            self._physics0_synthetic = self._physics0.predict(self._synthetic)
+            self._ridge = [_ridge_operator(net, self._synthetic) for net in _networks(model)]
+            self._theta, self._theta_model = self._physics0.params, self._physics0
+
+    @property
+    def pushes(self) -> int:
+        """Pushes in the current window."""
+        return len(self._features)
+
+    def update(self, features, displacement):
+        """Add one executed push (features (5,), observed displacement (3,)); returns the adapted model."""
+        f = np.asarray(features, float).reshape(5)
+        y = np.asarray(displacement, float).reshape(3)
+        if not (np.all(np.isfinite(f)) and np.all(np.isfinite(y))):
+            return self.model  # a lost track gives no information
+        self._features.append(f)
+        self._targets.append(y)
+        w = self.options.window
+        del self._features[:-w], self._targets[:-w]
+        F, Y = np.array(self._features), np.array(self._targets)
+        self.model = self._physics(F, Y) if self.method == "physics" else self._last_layer(F, Y)
+        self.updates += 1
+        return self.model
+
+    def _physics(self, F, Y):
+        base = self.initial
+        phys0 = self._physics0
+        # the start model's prediction minus its physics part: the physics change adds to it
+        rest = base.predict(F) - phys0.predict(F)
+        n_t, n_a = self.options.noise
+        w = np.array([1 / n_t ** 2, 1 / n_t ** 2, 1 / n_a ** 2])
+        p_inv = np.diag(1.0 / np.asarray(self.options.prior_sigma) ** 2)
+        theta0 = phys0.params
+        theta, model = self._theta, self._theta_model
+        for _ in range(GAUSS_NEWTON_STEPS):  # Gauss-Newton from the last estimate, relinearised each step
+            e = rest + model.predict(F) - Y
+            e[:, 2] = (e[:, 2] + math.pi) % (2 * math.pi) - math.pi
+            J = _jacobian(model, F)  # (n, 3, 4)
+            a = np.einsum("nkp,k,nkq->pq", J, w, J) + p_inv
+            g = np.einsum("nkp,k,nk->p", J, w, e) + p_inv @ (theta - theta0)
+            new_theta = _feasible(phys0.contour, theta - np.linalg.solve(a, g))
+            step = new_theta - theta
+            theta, model = new_theta, phys0.with_params(new_theta)
+            if np.all(np.abs(step) < (1e-3, 1e-3, 1e-4, 1e-4)):
+                break
+        self._theta, self._theta_model = theta, model
+        self.last_info = {"parameters": {k: float(v) for k, v in zip(PARAMS, theta)},
+                          "start_parameters": {k: float(v) for k, v in zip(PARAMS, theta0)}}
+        if not self._ridge:  # a physics-only model: the new parameters are the model
+            return base.with_prior(model)
+        delta = model.predict(self._synthetic) - self._physics0_synthetic  # (S, 3)
+        nets = [net.with_output_correction(*_split(g @ delta)) for net, g in zip(_networks(base), self._ridge)]
+        if base.kind == "mlp":
+            return nets[0]
+        from .composite import CompositeModel
+
+        return CompositeModel(base.prior, nets, base.meta)
+
+    def _last_layer(self, F, Y):
+        base = self.initial
+        err = Y - base.predict(F)
+        err[:, 2] = (err[:, 2] + math.pi) % (2 * math.pi) - math.pi
+        s_t, s_a = self.options.correction_scale
+        n_t, n_a = self.options.noise
+        scale = np.array([s_t, s_t, s_a])
+        noise = np.array([n_t, n_t, n_a])
+
+        def corrected(net, e):
+            h = np.column_stack([net.hidden_features(F), np.ones(len(F))])  # (n, H + 1)
+            gram = h @ h.T
+            tau2 = scale ** 2 / max(float(np.mean(np.diag(gram))), 1e-12)  # prior std of g(x) is `scale`
+            dw = np.empty((h.shape[1], 3))
+            for j in range(3):
+                alpha = np.linalg.solve(tau2[j] * gram + noise[j] ** 2 * np.eye(len(F)), e[:, j])
+                dw[:, j] = tau2[j] * (h.T @ alpha)
+            return net.with_output_correction(dw[:-1], dw[-1])
+
+        nets = _networks(base)
+        if base.kind == "mlp":
+            return corrected(base, err)
+        # every member gets the correction of the ensemble's error (the spread is kept)
+        from .composite import CompositeModel
+
+        return CompositeModel(base.prior, [corrected(m, err) for m in nets], base.meta)
+
+    def summary(self) -> dict:
+        """What adaptation did: method, updates, pushes in the window, the latest parameters."""
+        return {"method": self.method, "updates": self.updates, "window_pushes": self.pushes, **self.last_info}
+
+
+PARAMS = ("ls_scale", "pusher_friction", "com_x", "com_y")
+SYNTHETIC_PUSHES = 256
+GAUSS_NEWTON_STEPS = 4
+_PROXIES: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def physics_proxy(model):
+    """The quasi-static model whose parameters best explain ``model``'s own predictions on
+    synthetic pushes of its object (least squares; computed once per model object)."""
+    if model in _PROXIES:
+        return _PROXIES[model]
+    from .objects import ObjectSpec
+    from .physics import fit_physics
+
+    if not model.object_spec:
+        raise InvalidArgument("adaptation needs a model that says which object it was trained for")
+    spec = ObjectSpec.from_dict(model.object_spec)
+    f = _synthetic_pushes(spec.contour, seed=1)
+    proxy, _ = fit_physics(spec.contour, f, model.predict(f), eta=model.eta)
+    _PROXIES[model] = proxy
+    return proxy
+
+
+def _synthetic_pushes(contour, seed: int = 0, n: int = SYNTHETIC_PUSHES) -> np.ndarray:
+    """Features (n, 5) of seeded random pushes over the whole contour (the default push bounds)."""
+    from .objects import PushBounds
+
+    rng = np.random.default_rng([seed, 2025])
+    c = PushBounds().sample(rng, n)
+    pts, alpha = contour.point_at(c[:, 0])
+    return np.column_stack([pts, alpha, c[:, 1], c[:, 2]])
+
+
+def _jacobian(phys, F) -> np.ndarray:
+    """d physics.predict(F) / d params by forward differences: (n, 3, 4)."""
+    base = phys.predict(F)
+    theta = phys.params
+    out = np.empty((len(F), 3, 4))
+    for j, h in enumerate((0.02 * theta[0], 0.01, 5e-4, 5e-4)):
+        t = theta.copy()
+        t[j] += h
+        try:
+            moved = phys.with_params(t)
+        except ValueError:  # the centre of mass would leave the footprint: step the other way
+            t[j] -= 2 * h
+            h = -h
+            moved = phys.with_params(t)
+        out[:, :, j] = (moved.predict(F) - base) / h
+    return out
+
+
+def _feasible(contour, theta) -> np.ndarray:
+    """Parameters clipped to where the physics model is defined (the centre of mass 2 mm inside)."""
+    t = np.array(theta, float)
+    t[0] = min(max(t[0], 0.05), 100.0)
+    t[1] = min(max(t[1], 0.0), 2.0)
+    for shrink in (1.0, 0.9, 0.75, 0.5, 0.25, 0.0):
+        if contour.contains(t[None, 2:] * shrink, margin=0.002)[0]:
+            t[2:] *= shrink
+            break
+    return t
+
+
+def _ridge_operator(net, features, ridge: float = 1e-3) -> np.ndarray:
+    """G (H + 1, S) with ``G @ targets`` the ridge fit of targets (S, 3) on the network's last
+    hidden activations and a bias; ``ridge`` relative to the activations' mean square."""
+    h = np.column_stack([net.hidden_features(features), np.ones(len(features))])
+    gram = h.T @ h
+    lam = ridge * float(np.trace(gram)) / len(gram)
+    return np.linalg.solve(gram + lam * np.eye(len(gram)), h.T)
+
+
+def _split(dwb):
+    return dwb[:-1], dwb[-1]
+
+
+def _networks(model) -> list:
+    if model.kind == "mlp":
+        return [model]
+    return list(getattr(model, "members", []))
