@@ -28,7 +28,12 @@ to a file):
   the last hidden layer's activations (prior std ``correction_scale``, noise
   ``noise``); it corrects pushes similar, in the network's own features, to
   those executed.
-- ``auto``: ``physics``.
+- ``auto`` (the default): both side by side, and after each push the model
+  (the start model, ``physics`` or ``last_layer``) whose one-step-ahead
+  predictions of the run's pushes were best so far. Each push is predicted
+  before it is learned from, so this choice is made out of sample: an
+  adaptation that does not help (a footprint the few physics parameters cannot
+  explain) is not used.
 
 Displacements are in the object frame before the push (m, rad), as the models
 predict them.
@@ -36,8 +41,8 @@ predict them.
 
 from __future__ import annotations
 
+import json
 import math
-import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -84,7 +89,12 @@ class OnlineAdapter:
 
     Args:
         model: the model the run starts with (any kind); it is never modified.
-        options: :class:`AdaptOptions`.
+        options: :class:`AdaptOptions`. With method ``auto`` the adapter runs the
+            ``physics`` and (for models with networks) ``last_layer`` adaptations side
+            by side and after each push returns the model, among the start model and
+            the two adapted ones, whose one-step-ahead predictions of this run's pushes
+            were best so far (each push is predicted before it is learned from, so the
+            comparison is out of sample). A correction that does not help is not used.
     """
 
     def __init__(self, model, options: AdaptOptions | None = None):
@@ -94,8 +104,6 @@ class OnlineAdapter:
         self.initial = model
         prior = getattr(model, "prior", None)
         method = self.options.method
-        if method == "auto":
-            method = "physics"
         if method == "last_layer" and not _networks(model):
             raise InvalidArgument("adapt method 'last_layer' needs a model with networks; a physics model "
                                   "adapts with method 'physics'")
@@ -105,6 +113,13 @@ class OnlineAdapter:
         self._targets: list[np.ndarray] = []
         self.updates = 0
         self.last_info: dict = {}
+        if method == "auto":
+            from dataclasses import replace
+
+            names = ["physics", "last_layer"] if _networks(model) else ["physics"]
+            self._candidates = {n: OnlineAdapter(model, replace(self.options, method=n)) for n in names}
+            self._scores = {"none": 0.0, **{n: 0.0 for n in names}}
+            self.chosen = "none"
         if method == "physics":
             self._physics0 = prior if prior is not None else physics_proxy(model)
             self._synthetic = _synthetic_pushes(self._physics0.contour)
@@ -115,6 +130,8 @@ class OnlineAdapter:
     @property
     def pushes(self) -> int:
         """Pushes in the current window."""
+        if self.method == "auto":
+            return self._candidates["physics"].pushes
         return len(self._features)
 
     def update(self, features, displacement):
@@ -123,13 +140,32 @@ class OnlineAdapter:
         y = np.asarray(displacement, float).reshape(3)
         if not (np.all(np.isfinite(f)) and np.all(np.isfinite(y))):
             return self.model  # a lost track gives no information
+        self.updates += 1
+        if self.method == "auto":
+            return self._select(f, y)
         self._features.append(f)
         self._targets.append(y)
         w = self.options.window
         del self._features[:-w], self._targets[:-w]
         F, Y = np.array(self._features), np.array(self._targets)
         self.model = self._physics(F, Y) if self.method == "physics" else self._last_layer(F, Y)
-        self.updates += 1
+        return self.model
+
+    def _select(self, f, y):
+        """Score every candidate's prediction of this push (before learning from it), update them,
+        and return the model with the lowest sum of one-step-ahead SE(2) errors."""
+        eta = self.initial.eta
+        models = {"none": self.initial, **{n: a.model for n, a in self._candidates.items()}}
+        for name, m in models.items():
+            e = m.predict(f[None])[0] - y
+            self._scores[name] += math.hypot(e[0], e[1]) + eta * abs((e[2] + math.pi) % (2 * math.pi) - math.pi)
+        for a in self._candidates.values():
+            a.update(f, y)
+        best = min(self._scores, key=lambda n: (self._scores[n], n != "none"))
+        self.chosen = best
+        self.model = self.initial if best == "none" else self._candidates[best].model
+        self.last_info = {"chosen": best, "one_step_errors": {k: round(float(v), 6) for k, v in self._scores.items()},
+                          **self._candidates["physics"].last_info}
         return self.model
 
     def _physics(self, F, Y):
@@ -148,7 +184,7 @@ class OnlineAdapter:
             J = _jacobian(model, F)  # (n, 3, 4)
             a = np.einsum("nkp,k,nkq->pq", J, w, J) + p_inv
             g = np.einsum("nkp,k,nk->p", J, w, e) + p_inv @ (theta - theta0)
-            new_theta = _feasible(phys0.contour, theta - np.linalg.solve(a, g))
+            new_theta = _feasible(phys0.contour, theta - np.linalg.solve(a, g), theta0)
             step = new_theta - theta
             theta, model = new_theta, phys0.with_params(new_theta)
             if np.all(np.abs(step) < (1e-3, 1e-3, 1e-4, 1e-4)):
@@ -201,14 +237,15 @@ class OnlineAdapter:
 PARAMS = ("ls_scale", "pusher_friction", "com_x", "com_y")
 SYNTHETIC_PUSHES = 256
 GAUSS_NEWTON_STEPS = 4
-_PROXIES: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+_PROXIES: dict = {}  # fingerprint -> physics proxy of a network (one process's cache)
 
 
 def physics_proxy(model):
     """The quasi-static model whose parameters best explain ``model``'s own predictions on
     synthetic pushes of its object (least squares; computed once per model object)."""
-    if model in _PROXIES:
-        return _PROXIES[model]
+    key = _fingerprint(model)
+    if key in _PROXIES:
+        return _PROXIES[key]
     from .objects import ObjectSpec
     from .physics import fit_physics
 
@@ -217,8 +254,22 @@ def physics_proxy(model):
     spec = ObjectSpec.from_dict(model.object_spec)
     f = _synthetic_pushes(spec.contour, seed=1)
     proxy, _ = fit_physics(spec.contour, f, model.predict(f), eta=model.eta)
-    _PROXIES[model] = proxy
+    if len(_PROXIES) >= 256:
+        _PROXIES.clear()
+    _PROXIES[key] = proxy
     return proxy
+
+
+def _fingerprint(model) -> str:
+    """A digest of the model's networks (the same file loaded twice gives the same digest)."""
+    import hashlib
+
+    h = hashlib.sha256(json.dumps(model.object_spec, sort_keys=True).encode())
+    for net in _networks(model):
+        for w, b in net.weights:
+            h.update(w.tobytes())
+            h.update(b.tobytes())
+    return h.hexdigest()
 
 
 def _synthetic_pushes(contour, seed: int = 0, n: int = SYNTHETIC_PUSHES) -> np.ndarray:
@@ -249,11 +300,13 @@ def _jacobian(phys, F) -> np.ndarray:
     return out
 
 
-def _feasible(contour, theta) -> np.ndarray:
-    """Parameters clipped to where the physics model is defined (the centre of mass 2 mm inside)."""
+def _feasible(contour, theta, theta0) -> np.ndarray:
+    """Parameters clipped to a trust region around the start values ``theta0`` (the limit-surface
+    scale within a factor 2, the pusher friction within [0, max(1, 2 mu0)]) and to where the physics
+    model is defined (the centre of mass 2 mm inside the footprint)."""
     t = np.array(theta, float)
-    t[0] = min(max(t[0], 0.05), 100.0)
-    t[1] = min(max(t[1], 0.0), 2.0)
+    t[0] = min(max(t[0], 0.5 * theta0[0]), 2.0 * theta0[0])
+    t[1] = min(max(t[1], 0.0), max(1.0, 2.0 * theta0[1]))
     for shrink in (1.0, 0.9, 0.75, 0.5, 0.25, 0.0):
         if contour.contains(t[None, 2:] * shrink, margin=0.002)[0]:
             t[2:] *= shrink

@@ -149,8 +149,9 @@ def scenes_cmd(name):
               help="Dataset file (SQLite); an existing file of the same object is resumed. "
                    "[default: data/OBJECT.sqlite]")
 @click.option("--seed", default=0, show_default=True, type=int)
-@click.option("--workers", default=2, show_default=True, type=int,
-              help="Processes, one PyBullet world each (the samples depend on seed and workers).")
+@click.option("--workers", default=None, type=int,
+              help="Processes, one PyBullet world each (the samples depend on seed and workers); must be 1 with "
+                   "--active. [default: 2, 1 with --active]")
 @click.option("--gui", is_flag=True, help="Show PyBullet's window (one worker).")
 @click.option("--plot", type=click.Path(dir_okay=False), default=None, help="Write a Fig. 3-style PNG.")
 @click.option("--beta-max", default=0.5, show_default=True, type=float, help="|beta| bound (rad).")
@@ -161,9 +162,20 @@ def scenes_cmd(name):
 @_world_option
 @click.option("--friction-model", type=click.Choice(["cone", "pyramid"]), default="cone", show_default=True,
               help="Bullet's friction model: cone is nearly isotropic, pyramid depends on world yaw.")
+@click.option("--active", default=None, metavar="MODEL_OR_KIND",
+              help="Active exploration (one worker): push where an ensemble disagrees most. 'ensemble' or "
+                   "'residual' fits one after --initial random pushes; a model file or shipped name with >= 2 "
+                   "members is used from the first push.")
+@click.option("--initial", default=None, type=int,
+              help="Random pushes before the first fit (--active KIND; at least 50). [default: 50]")
+@click.option("--candidates", default=None, type=int, help="Candidate pushes scored per push. [default: 32]")
+@click.option("--refit-every", "refit_every", default=None, type=int,
+              help="Samples between refits (trained in the background). [default: 100]")
+@click.option("--ensemble", "members", default=None, type=int,
+              help="Networks of the ensemble fitted for --active KIND. [default: 5]")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 def explore(object_name, samples, add, out, seed, workers, gui, plot, beta_max, d_min, d_max, safe_radius,
-            emergency_radius, world, friction_model, as_json):
+            emergency_radius, world, friction_model, active, initial, candidates, refit_every, members, as_json):
     """Self-explore pushes (in PyBullet, or any --world) and record them in a dataset."""
     from tqdm import tqdm
 
@@ -181,6 +193,23 @@ def explore(object_name, samples, add, out, seed, workers, gui, plot, beta_max, 
             raise PokeplanError(f"{flag} must be positive, got {n}")
         if n is not None and n > MAX_SAMPLES:
             raise PokeplanError(f"{flag} must be at most {MAX_SAMPLES}, got {n}")
+    active_settings = {"initial": initial, "candidates": candidates, "refit_every": refit_every, "members": members}
+    options = None
+    if active is None:
+        given = [f"--{k.replace('_', '-')}" if k != "members" else "--ensemble"
+                 for k, v in active_settings.items() if v is not None]
+        if given:
+            raise PokeplanError(f"{given[0]} is a setting of active exploration: give --active too")
+    else:
+        from .active import ACTIVE_KINDS, ActiveOptions
+
+        for flag, v in (("--initial", initial), ("--ensemble", members)):
+            if v is not None and active not in ACTIVE_KINDS:
+                raise PokeplanError(f"{flag} applies to --active {' or '.join(ACTIVE_KINDS)} (a model to fit); the "
+                                    f"model {active} is used from the first push with its own members")
+        options = ActiveOptions(active, **{k: v for k, v in active_settings.items() if v is not None})
+    if workers is None:
+        workers = 1 if active is not None else 2
     samples = add if add is not None else 3000 if samples is None else samples
     spec = load_object(object_name)
     config = ExploreConfig(
@@ -201,11 +230,12 @@ def explore(object_name, samples, add, out, seed, workers, gui, plot, beta_max, 
             bar.reset(total=counts["requested"])
         if sample is not None:
             bar.update(1)
-        bar.set_postfix(homing=counts["homing"], skipped=counts["skipped"], refresh=False)
+        extra = {"active": counts["rules"]["active"] + counts["rules"]["active_homing"]} if options else {}
+        bar.set_postfix(homing=counts["homing"], skipped=counts["skipped"], **extra, refresh=False)
 
     try:
         summary = run_exploration(spec, samples, out, seed=seed, workers=workers, config=config, gui=gui,
-                                  progress=progress, add=add is not None, world=world)
+                                  progress=progress, add=add is not None, world=world, active=options)
     except ExplorationStopped as exc:
         bar.close()
         _print_explore_summary(exc.summary, as_json)
@@ -238,6 +268,11 @@ def _print_explore_summary(summary, as_json):
         f"{summary.pushes_per_second:.0f} pushes/s; safe zone brought the object back {summary.homing} times; "
         f"{summary.skipped} pushes skipped (tipped, off table or no contact)"
     )
+    if summary.active is not None:  # random exploration's rules are the homing count above
+        rules = ", ".join(f"{r} {n}" for r, n in summary.rules.items() if n)
+        click.echo(f"rules: {rules or 'none'}; {summary.refits} fit{'s' * (summary.refits != 1)} put to use "
+                   f"(--active {summary.active['model']}), the world waited {summary.refit_wait_seconds:.1f} s for "
+                   "training")
 
 
 # --- dataset ---------------------------------------------------------------------
@@ -260,7 +295,8 @@ def dataset_info(path, as_json):
         statuses = [r["status"] for r in ds.runs()]  # a killed run reads "aborted"
         info = {"path": str(path), "object": ds.spec.name, "samples": len(ds), "runs": len(statuses),
                 "run_status": {st: statuses.count(st) for st in sorted(set(statuses))},
-                "homing": int(a["homing"].sum()), "meta": {k: v for k, v in ds.meta().items() if k != "object_spec"}}
+                "homing": int(a["homing"].sum()), "rules": ds.rule_counts(), "schema_version": ds.version,
+                "meta": {k: v for k, v in ds.meta().items() if k != "object_spec"}}
         if len(ds):
             d = a["displacement"]
             info["mean_translation_m"] = float(np.hypot(d[:, 0], d[:, 1]).mean())

@@ -14,7 +14,7 @@ columns, or that holds triggers). Reading never changes the file (SQLite may
 leave its empty -wal and -shm index files beside it) and works in
 a read-only folder.
 
-Schema (version 1):
+Schema (version 2):
     schema(version)                       one row
     meta(key, value)                      object_name, object_spec (JSON), created_utc, pokeplan_version
     runs(id, seed, workers, requested, started_utc, config, finished_utc, status)
@@ -23,7 +23,14 @@ Schema (version 1):
             s, x_p, y_p, alpha_p, beta_p, d_p,        push, object frame (m, rad)
             dx, dy, dgamma,                           outcome, object frame before the push
             x0, y0, theta0, x1, y1, theta1,           world poses before and after
-            homing)                                1 if the safe zone forced the push
+            homing,                                   1 if the safe zone forced the push
+            rule)                                     which rule chose the push: RULES
+
+Version 1 had no ``rule`` column. A version-1 file reads as it is (the rule
+derived: "homing" where homing is 1, else "random"); a writer that opens one
+(a resume) migrates it to version 2 in one transaction (add the column, fill
+it the same way, set the version), and only after every check above passed:
+a file the writer refuses is left as it was, whatever its version.
 """
 
 from __future__ import annotations
@@ -42,7 +49,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from .errors import DatasetError, InvalidArgumentType
+from .errors import DatasetError, InvalidArgument, InvalidArgumentType
 from .files import atomic_write, check_output
 from .objects import ObjectSpec
 
@@ -51,9 +58,9 @@ try:
 except ImportError:  # pragma: no cover - not POSIX: no writer lock, no detection of killed runs
     fcntl = None
 
-__all__ = ["SCHEMA_VERSION", "Sample", "Dataset", "FEATURE_COLUMNS", "TARGET_COLUMNS", "RUN_STATUSES"]
+__all__ = ["SCHEMA_VERSION", "Sample", "Dataset", "FEATURE_COLUMNS", "TARGET_COLUMNS", "RUN_STATUSES", "RULES"]
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: samples.rule; 1 (no rule column) is read, and migrated by a writer
 FEATURE_COLUMNS = ("x_p", "y_p", "alpha_p", "beta_p", "d_p")
 TARGET_COLUMNS = ("dx", "dy", "dgamma")
 POSE_COLUMNS = ("x0", "y0", "theta0", "x1", "y1", "theta1")
@@ -61,12 +68,21 @@ SAMPLE_COLUMNS = (
     ("run_id", "INTEGER"), ("worker", "INTEGER"), ("seq", "INTEGER"), ("object_id", "TEXT"),
     ("seed", "INTEGER"), ("timestamp", "REAL"), ("s", "REAL"),
     *((c, "REAL") for c in FEATURE_COLUMNS), *((c, "REAL") for c in TARGET_COLUMNS),
-    *((c, "REAL") for c in POSE_COLUMNS), ("homing", "INTEGER"),
+    *((c, "REAL") for c in POSE_COLUMNS), ("homing", "INTEGER"), ("rule", "TEXT"),
 )
 _NAMES = tuple(c for c, _ in SAMPLE_COLUMNS)
+_NAMES_V1 = _NAMES[:-1]  # version 1: no rule column
+_RULE_V1 = "CASE WHEN homing != 0 THEN 'homing' ELSE 'random' END"  # a version-1 sample's rule
 _INT_COLUMNS = tuple(c for c, t in SAMPLE_COLUMNS if t == "INTEGER")
 _REAL_COLUMNS = tuple(c for c, t in SAMPLE_COLUMNS if t == "REAL")
 _LOCK_WAIT_S = 2.0  # a writer waits this long for readers' momentary test of its lock (and a creator racing it)
+
+RULES = {
+    "random": "uniform random push inside the safe zone",
+    "homing": "random push that points home: the safe zone forced it",
+    "active": "chosen by ensemble disagreement among uniform candidates inside the safe zone",
+    "active_homing": "chosen by ensemble disagreement among homing candidates (outside the safe zone)",
+}
 
 RUN_STATUSES = {
     "running": "being written now",
@@ -86,6 +102,8 @@ class Sample:
     features: (5,) <x_p, y_p, alpha_p, beta_p, d_p> in the object frame.
     s: arc-length parameter of the contact. displacement: (3,) SE(2) in the
     object frame before the push. pose_before/pose_after: (3,) world poses.
+    rule: which rule chose the push, one of :data:`RULES`; None (the default)
+    derives it from ``homing`` ("homing" or "random").
     """
 
     worker: int
@@ -98,14 +116,26 @@ class Sample:
     pose_after: np.ndarray
     homing: bool
     timestamp: float
+    rule: str | None = None
+
+    def __post_init__(self):
+        if self.rule is None:
+            object.__setattr__(self, "rule", "homing" if self.homing else "random")
+        elif self.rule not in RULES:
+            raise InvalidArgument(f"rule must be one of {', '.join(RULES)}, got {self.rule!r:.30}")
+        elif bool(self.homing) != self.rule.endswith("homing"):
+            raise InvalidArgument(f"rule {self.rule!r} with homing={bool(self.homing)}: a homing rule is a push "
+                                  "the safe zone forced, and only that")
 
 
 class Dataset:
     """A pokeplan dataset file. Use :meth:`create` to write, :meth:`open` to read."""
 
     def __init__(self, path: Path, conn: sqlite3.Connection, spec: ObjectSpec, writable: bool,
-                 lock_fd: int | None = None):
+                 lock_fd: int | None = None, version: int = SCHEMA_VERSION):
         self.path = path
+        self.version = version  # the file's schema version (a writer has migrated a version-1 file to 2)
+        self._select = ", ".join(_NAMES if version >= 2 else (*_NAMES_V1, f"{_RULE_V1} AS rule"))
         self._conn = conn
         self.spec = spec
         self.writable = writable
@@ -157,8 +187,8 @@ class Dataset:
         path = _as_path(path)
         if writable:
             return cls._open_writer(path, None)
-        conn, spec = _open_checked(path, "cannot read it")
-        return cls(path, conn, spec, writable=False)
+        conn, spec, version = _open_checked(path, "cannot read it")
+        return cls(path, conn, spec, writable=False, version=version)
 
     @classmethod
     def _open_writer(cls, path: Path, spec: ObjectSpec | None) -> "Dataset":
@@ -174,7 +204,8 @@ class Dataset:
                                f"(SQLite keeps its write-ahead log {path.name}-wal beside the file)")
         lock_fd, locked = _lock_writer(path)
         try:
-            conn, have = _open_checked(path, "refusing to write to it (the file is left as it was)", writing=True)
+            conn, have, version = _open_checked(path, "refusing to write to it (the file is left as it was)",
+                                                writing=True)
             conn.close()
             if spec is not None and have.fingerprint() != spec.fingerprint():
                 what = f"object {have.name!r}" if have.name != spec.name else f"a different spec of {have.name!r}"
@@ -184,6 +215,12 @@ class Dataset:
                 _pragmas(conn)
             except sqlite3.Error as exc:
                 raise DatasetError(f"cannot append to {path}: {exc}") from None
+            try:
+                if version < SCHEMA_VERSION:  # every check passed: now the file may change
+                    _migrate_v1(conn, path)
+            except BaseException:
+                conn.close()
+                raise
             ds = cls(path, conn, have, writable=True, lock_fd=lock_fd)
         except BaseException:
             if lock_fd is not None:
@@ -224,7 +261,7 @@ class Dataset:
         """Write one sample in its own transaction."""
         f, d, a, b = sample.features, sample.displacement, sample.pose_before, sample.pose_after
         row = (run_id, sample.worker, sample.seq, self.spec.name, sample.seed, sample.timestamp, sample.s,
-               *map(float, f), *map(float, d), *map(float, a), *map(float, b), int(sample.homing))
+               *map(float, f), *map(float, d), *map(float, a), *map(float, b), int(sample.homing), sample.rule)
         self._write(f"INSERT INTO samples ({', '.join(_NAMES)}) VALUES ({', '.join('?' * len(_NAMES))})", row)
 
     def _mark_aborted_runs(self) -> list[int]:
@@ -282,6 +319,13 @@ class Dataset:
     def meta(self) -> dict:
         return dict(self._rows("SELECT key, value FROM meta"))
 
+    def rule_counts(self) -> dict[str, int]:
+        """Samples per rule (:data:`RULES`, in that order; rules with no sample are left out)."""
+        rule = "rule" if self.version >= 2 else _RULE_V1
+        counts = dict(self._rows(f"SELECT {rule}, COUNT(*) FROM samples GROUP BY 1"))
+        return {r: int(counts.pop(r)) for r in RULES if r in counts} | \
+            {str(k): int(v) for k, v in counts.items()}  # a foreign value, shown as it is
+
     def check_values(self):
         """Raise DatasetError naming the first sample with a non-number (text, NULL, inf) where one belongs."""
         names = (*_REAL_COLUMNS, *_INT_COLUMNS)
@@ -290,6 +334,8 @@ class Dataset:
         bad = self._rows(f"SELECT id, {', '.join(names)} FROM samples WHERE {' OR '.join(f'({c})' for c in conds)} "
                          "ORDER BY id LIMIT 1")
         if not bad:
+            if self.version >= 2:
+                self._check_rules()
             return
         sample_id, *values = bad[0]
         for name, v in zip(names, values):
@@ -302,16 +348,29 @@ class Dataset:
                                    f"{'an integer' if integer else 'a finite number'} belongs (edited or damaged "
                                    "file)")
 
+    def _check_rules(self):
+        known = ", ".join(f"'{r}'" for r in RULES)
+        bad = self._rows(f"SELECT id, rule FROM samples WHERE rule IS NULL OR rule NOT IN ({known}) "
+                         "ORDER BY id LIMIT 1")
+        if bad:
+            sample_id, v = bad[0]
+            shown = "no value (NULL)" if v is None else repr(v if not isinstance(v, str) or len(v) <= 40
+                                                              else v[:40] + "...")
+            raise DatasetError(f"{self.path}: sample {sample_id} has {shown} in column rule, where one of "
+                               f"{', '.join(RULES)} belongs (edited or damaged file)")
+
     def arrays(self) -> dict[str, np.ndarray]:
         """All samples as arrays, in insertion order.
 
         Keys: ``features`` (N, 5), ``displacement`` (N, 3), ``pose_before`` and
-        ``pose_after`` (N, 3), ``s`` (N,), ``homing`` (N,) bool, ``run_id``,
-        ``worker``, ``seq``, ``seed`` (N,) int, ``timestamp`` (N,).
-        Raises DatasetError if a sample holds something else than a number.
+        ``pose_after`` (N, 3), ``s`` (N,), ``homing`` (N,) bool, ``rule`` (N,)
+        str (:data:`RULES`; derived from ``homing`` in a version-1 file),
+        ``run_id``, ``worker``, ``seq``, ``seed`` (N,) int, ``timestamp`` (N,).
+        Raises DatasetError if a sample holds something else than a number
+        (or a rule that is not one of :data:`RULES`).
         """
         self.check_values()
-        rows = self._rows(f"SELECT {', '.join(_NAMES)} FROM samples ORDER BY id")
+        rows = self._rows(f"SELECT {self._select} FROM samples ORDER BY id")
         t = np.array(rows, dtype=object).reshape(len(rows), len(_NAMES))
         col = {n: t[:, i] for i, n in enumerate(_NAMES)}
 
@@ -325,6 +384,7 @@ class Dataset:
             "pose_after": f(POSE_COLUMNS[3:]),
             "s": col["s"].astype(float),
             "homing": col["homing"].astype(bool),
+            "rule": np.array([str(r) for r in col["rule"]], dtype=str),
             "run_id": col["run_id"].astype(np.int64),
             "worker": col["worker"].astype(np.int64),
             "seq": col["seq"].astype(np.int64),
@@ -336,7 +396,7 @@ class Dataset:
         """Write every sample as CSV (one header line, one row per sample); never over this dataset."""
         check_output(path, [self.path], "csv_path")
         self.check_values()
-        rows = self._rows(f"SELECT id, {', '.join(_NAMES)} FROM samples ORDER BY id")
+        rows = self._rows(f"SELECT id, {self._select} FROM samples ORDER BY id")
         atomic_write(path, lambda fh: _write_csv(fh, ("id", *_NAMES), rows), text=True, error=DatasetError,
                      inputs=[self.path], name="csv_path")
 
@@ -420,8 +480,8 @@ def _copy_new(src: Path, dst: Path):
         os.fsync(out.fileno())
 
 
-def _open_checked(path: Path, action: str, writing: bool = False) -> tuple[sqlite3.Connection, ObjectSpec]:
-    """A read-only connection to a checked pokeplan dataset and its object spec.
+def _open_checked(path: Path, action: str, writing: bool = False) -> tuple[sqlite3.Connection, ObjectSpec, int]:
+    """A read-only connection to a checked pokeplan dataset, its object spec and its schema version.
 
     Checks: an SQLite header, SQLite's quick check (``action`` says what a
     damaged file means for the caller), the schema and the object spec.
@@ -454,18 +514,26 @@ def _open_checked(path: Path, action: str, writing: bool = False) -> tuple[sqlit
         missing = [t for t in ("schema", "meta", "runs", "samples") if t not in tables]
         if missing:
             raise DatasetError(f"{path} is not a pokeplan dataset (no table {missing[0]})")
+        row = conn.execute("SELECT version FROM schema").fetchone()
+        version = row[0] if row else None
+        if type(version) is not int or version < 1:
+            raise DatasetError(f"{path} is not a pokeplan dataset (its schema version is {version!r})")
+        if version > SCHEMA_VERSION:
+            raise DatasetError(f"{path} has dataset schema {version}; this pokeplan reads up to "
+                               f"{SCHEMA_VERSION} (upgrade pokeplan)")
+        names = _NAMES if version >= 2 else _NAMES_V1
         cols = [r[1] for r in conn.execute("PRAGMA table_info(samples)")]
-        missing_cols = sorted({"id", *_NAMES} - set(cols))
+        missing_cols = [c for c in ("id", *names) if c not in cols]
         if missing_cols:
             raise DatasetError(f"{path} is not a pokeplan dataset (its samples table has no column "
-                               f"{', '.join(missing_cols)[:80]})")
-        if writing and cols != ["id", *_NAMES]:  # a reader takes the columns it knows; a writer needs exactly them
-            raise DatasetError(f"{path} has a samples table with other columns than pokeplan's; refusing to write to it")
+                               f"{', '.join(sorted(missing_cols))[:80]})")
+        if writing and cols != ["id", *names]:  # a reader takes the columns it knows; a writer needs exactly them
+            raise DatasetError(f"{path} has a samples table with other columns than pokeplan's (schema {version}); "
+                               "refusing to write to it")
         triggers = [r[0] for r in conn.execute("SELECT name FROM sqlite_master WHERE type = 'trigger'")]
         if writing and triggers:
             raise DatasetError(f"{path} is not a pokeplan dataset (it holds triggers: {', '.join(triggers)[:60]}); "
                                "refusing to write to it")
-        row = conn.execute("SELECT version FROM schema").fetchone()
         meta = dict(conn.execute("SELECT key, value FROM meta").fetchall())
     except sqlite3.Error as exc:
         conn.close()
@@ -475,20 +543,32 @@ def _open_checked(path: Path, action: str, writing: bool = False) -> tuple[sqlit
     except BaseException:
         conn.close()
         raise
-    version = row[0] if row else None
-    if type(version) is not int or version < 1:
-        conn.close()
-        raise DatasetError(f"{path} is not a pokeplan dataset (its schema version is {version!r})")
-    if version > SCHEMA_VERSION:
-        conn.close()
-        raise DatasetError(f"{path} has dataset schema {version}; this pokeplan reads up to "
-                           f"{SCHEMA_VERSION} (upgrade pokeplan)")
     try:
         spec = ObjectSpec.from_dict(json.loads(meta["object_spec"]))
     except Exception as exc:
         conn.close()
         raise DatasetError(f"{path}: its object spec cannot be read ({exc})") from None
-    return conn, spec
+    return conn, spec, version
+
+
+def _migrate_v1(conn: sqlite3.Connection, path: Path):
+    """Version 1 -> 2 in one transaction: add samples.rule, derive it from homing, set the version.
+
+    Called by a writer with the lock held and every check passed; on any error
+    the transaction rolls back and the file stays a version-1 file.
+    """
+    try:
+        conn.execute("BEGIN IMMEDIATE")
+        try:
+            conn.execute("ALTER TABLE samples ADD COLUMN rule TEXT")
+            conn.execute(f"UPDATE samples SET rule = {_RULE_V1}")
+            conn.execute("UPDATE schema SET version = 2")
+            conn.commit()
+        except BaseException:
+            conn.rollback()
+            raise
+    except sqlite3.Error as exc:
+        raise DatasetError(f"cannot migrate {path} to dataset schema 2 (left at schema 1): {exc}") from None
 
 
 def _connect_read_only(path: Path, action: str) -> sqlite3.Connection:

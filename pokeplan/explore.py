@@ -17,6 +17,13 @@ after a crash, a kill or an emergency stop finishes the job instead of
 repeating it (``add=True`` adds ``samples`` more). A worker process that ends
 without finishing stops the run ("worker_lost", ExplorationStopped); SIGTERM
 stops it like Ctrl-C ("interrupted"); the rows written are always kept.
+
+Which push to make is the worker's *chooser* (``chooser(rng, pose) ->
+(control, rule)`` and ``chooser.observe(features, displacement)`` after each
+sample): :class:`RandomChooser` (:func:`sample_push`; rules "random" and
+"homing") by default, or :class:`pokeplan.active.ActiveChooser` (``active=``,
+one worker): the candidate an ensemble disagrees on most. Each sample records
+its rule (:data:`pokeplan.dataset.RULES`).
 """
 
 from __future__ import annotations
@@ -32,18 +39,19 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
+from typing import Protocol
 
 import numpy as np
 
 from . import validate
-from .dataset import Dataset, Sample
+from .dataset import RULES, Dataset, Sample
 from .errors import DatasetError, ExplorationStopped, InvalidArgument, InvalidArgumentType, PokeplanError
 from .objects import ObjectSpec, PushBounds
 from . import se2
 from .worlds import ObjectLost, ResetUnavailable, WorldConfig, check_world, load_factory
 
 __all__ = ["SafeZone", "ExploreConfig", "ExploreSummary", "sample_push", "explore_worker", "explore",
-           "MAX_SAMPLES", "MAX_WORKERS", "MAX_SEED"]
+           "PushChooser", "RandomChooser", "MAX_SAMPLES", "MAX_WORKERS", "MAX_SEED"]
 
 MAX_SAMPLES = 1_000_000_000  # about 80 days at 140 pushes/s; SQLite's integers end at 2**63
 MAX_WORKERS = 64  # one PyBullet process each
@@ -104,6 +112,30 @@ def sample_push(rng: np.random.Generator, spec: ObjectSpec, pose, bounds: PushBo
     raise PokeplanError("no push points back to the safe centre (return_cone too narrow?)")
 
 
+class PushChooser(Protocol):
+    """How a worker picks its pushes."""
+
+    def __call__(self, rng: np.random.Generator, pose) -> tuple[np.ndarray, str]:
+        """The control (3,) (s, beta, d) to execute at world pose (3,) and its rule (dataset.RULES)."""
+
+    def observe(self, features, displacement) -> None:
+        """A push was recorded: features (5,), displacement (3,) in the object frame (m, rad)."""
+
+
+class RandomChooser:
+    """Uniform random pushes, restricted to homing ones outside the safe zone (:func:`sample_push`)."""
+
+    def __init__(self, spec: ObjectSpec, bounds: PushBounds, zone: SafeZone):
+        self._spec, self._bounds, self._zone = spec, bounds, zone
+
+    def __call__(self, rng, pose):
+        control, homing = sample_push(rng, self._spec, pose, self._bounds, self._zone)
+        return control, "homing" if homing else "random"
+
+    def observe(self, features, displacement):
+        pass
+
+
 @dataclass(frozen=True)
 class ExploreConfig:
     """Everything that defines an exploration run besides object, count and seed."""
@@ -151,9 +183,11 @@ def _pybullet_factory(config: ExploreConfig):
 
 
 def explore_worker(spec: ObjectSpec, n: int, seed_seq: np.random.SeedSequence, worker: int,
-                   config: ExploreConfig, gui: bool = False, world=None) -> Iterator[WorkerEvent]:
+                   config: ExploreConfig, gui: bool = False, world=None,
+                   chooser: PushChooser | None = None) -> Iterator[WorkerEvent]:
     """Explore ``n`` valid samples in a world made by the factory ``world`` (default: PyBullet
-    with ``config.world``); yields WorkerEvents.
+    with ``config.world``); yields WorkerEvents. ``chooser`` picks each push (default:
+    :class:`RandomChooser`) and observes each sample before it is yielded.
 
     The library needs only the World protocol: the poses come from ``observe()``
     before and after each push, the displacement is their SE(2) difference in the
@@ -168,6 +202,7 @@ def explore_worker(spec: ObjectSpec, n: int, seed_seq: np.random.SeedSequence, w
     zone = config.zone
     start = (zone.centre[0], zone.centre[1], rng.uniform(-math.pi, math.pi))
     factory = _pybullet_factory(config) if world is None else load_factory(world)
+    choose = RandomChooser(spec, config.bounds, zone) if chooser is None else chooser
     w = check_world(factory(spec, None, seed_int, gui))
     radius = float(getattr(w, "pusher_radius", config.world.pusher_radius))
     clearance = float(getattr(w, "clearance", config.world.clearance))
@@ -189,7 +224,7 @@ def explore_worker(spec: ObjectSpec, n: int, seed_seq: np.random.SeedSequence, w
                     f"object at ({pose[0]:+.3f}, {pose[1]:+.3f}) m is {zone.distance(pose):.3f} m from the safe "
                     f"centre, past the emergency radius {zone.emergency_radius} m"))
                 return
-            control, homing = sample_push(rng, spec, pose, config.bounds, zone)
+            control, rule = choose(rng, pose)
             before = pose
             try:
                 w.execute(spec.push_at(before, control, radius, clearance))
@@ -212,10 +247,11 @@ def explore_worker(spec: ObjectSpec, n: int, seed_seq: np.random.SeedSequence, w
                 yield WorkerEvent("skipped", worker, message="no_contact")
                 continue
             feats = spec.features(control[None])[0]
+            choose.observe(feats, disp)
             yield WorkerEvent("sample", worker, Sample(
                 worker=worker, seq=seq, seed=seed_int, s=float(control[0]), features=feats,
                 displacement=disp, pose_before=before, pose_after=pose,
-                homing=homing, timestamp=time.time()))
+                homing=rule.endswith("homing"), timestamp=time.time(), rule=rule))
             seq += 1
             skipped_in_a_row = 0
     finally:
@@ -279,6 +315,11 @@ class ExploreSummary:
     ``written``: samples this run wrote (counted in the file); ``requested``:
     how many it was to write; ``target``: the total the file was to reach.
     ``run_id`` is None when the file already held ``target`` samples (no run).
+    ``homing``: samples the safe zone restricted ("homing" and "active_homing");
+    ``rules``: this run's samples per rule (every rule of dataset.RULES);
+    ``active``: the active settings (None for random exploration), ``refits``:
+    ensembles trained and put to use, ``refit_wait_seconds``: how long the world
+    waited for them.
     """
 
     path: str
@@ -294,6 +335,10 @@ class ExploreSummary:
     requested: int = 0
     target: int = 0
     interrupted_by: str = ""  # "SIGINT" (Ctrl-C) or "SIGTERM" when status is "interrupted"
+    rules: dict = field(default_factory=lambda: dict.fromkeys(RULES, 0))
+    active: dict | None = None
+    refits: int = 0
+    refit_wait_seconds: float = 0.0
 
     @property
     def pushes_per_second(self) -> float:
@@ -325,13 +370,17 @@ def _split(n: int, workers: int) -> list[int]:
 def explore(spec: ObjectSpec, samples: int, out, seed: int = 0, workers: int = 1,
             config: ExploreConfig | None = None, gui: bool = False,
             progress: Callable[[Sample | None, dict], None] | None = None, add: bool = False,
-            world=None) -> ExploreSummary:
+            world=None, active=None) -> ExploreSummary:
     """Explore pushes of ``spec`` until the dataset at ``out`` holds ``samples`` samples.
 
     ``world`` is the world factory (see :mod:`pokeplan.worlds`): None for PyBullet
     (with ``config.world``), ``"module:function"``, ``"file.py:function"`` or a
     top-level function; each worker process calls it for its own world. A factory
     marked ``single_instance`` (one robot) allows one worker only.
+
+    ``active`` (a :class:`pokeplan.active.ActiveOptions`, one worker) chooses each
+    push by ensemble disagreement instead of at random (see :mod:`pokeplan.active`);
+    a resumed file's samples are its first data.
 
     ``samples`` is the total to reach: a new file gets ``samples``; an
     existing file of the same object is resumed with a new run that adds
@@ -350,7 +399,7 @@ def explore(spec: ObjectSpec, samples: int, out, seed: int = 0, workers: int = 1
             every event with the new sample (or None) and running counts
             ``{"written", "homing", "skipped", "requested", "existing"}``
             (``requested``: samples this run is to add; ``existing``: samples
-            the file held before).
+            the file held before), and ``rules``: samples per rule.
     Returns the summary (status "complete", or "interrupted" after Ctrl-C or
     SIGTERM: the samples written are kept). The file is checked before
     anything is written; a damaged file, one of another object or one that
@@ -382,6 +431,16 @@ def explore(spec: ObjectSpec, samples: int, out, seed: int = 0, workers: int = 1
     config = ExploreConfig() if config is None else config
     if not isinstance(config, ExploreConfig):
         raise InvalidArgumentType(f"config must be an ExploreConfig, got {config!r:.60}")
+    start = None
+    if active is not None:
+        from .active import ActiveOptions, resolve_model
+
+        if not isinstance(active, ActiveOptions):
+            raise InvalidArgumentType(f"active must be ActiveOptions or None, got {type(active).__name__}")
+        if workers != 1:
+            raise InvalidArgument(f"workers must be 1 with active exploration (one world whose every sample "
+                                  f"the chooser sees in order), got {workers}")
+        start = resolve_model(active, spec)  # a bad model file fails here, before the dataset is touched
     if gui:
         from .worlds import require_display
 
@@ -395,14 +454,19 @@ def explore(spec: ObjectSpec, samples: int, out, seed: int = 0, workers: int = 1
             ds.close()
             return ExploreSummary(str(out), spec.name, None, 0, have, 0, 0, 0.0, "complete",
                                   f"{out} already holds {have} samples, the {samples} asked for: nothing to add",
-                                  requested=0, target=samples)
-        run_id = ds.begin_run(seed, workers, need, config.to_dict())
+                                  requested=0, target=samples, active=None if active is None else active.to_dict())
+        old = ds.arrays() if active is not None else None  # the chooser's first data (checked values)
+        run_config = config.to_dict() if active is None else {
+            **config.to_dict(), "active": {**active.to_dict(), "kind": start.kind, "members": start.members}}
+        run_id = ds.begin_run(seed, workers, need, run_config)
     except BaseException:
         ds.close()
         raise
-    seeds = np.random.SeedSequence([seed, run_id]).spawn(workers)
+    seeds = np.random.SeedSequence([seed, run_id]).spawn(workers + (active is not None))
+    chooser = None
     quota = _split(need, workers)
-    counts = {"written": 0, "homing": 0, "skipped": 0, "requested": need, "existing": have}
+    counts = {"written": 0, "homing": 0, "skipped": 0, "requested": need, "existing": have,
+              "rules": dict.fromkeys(RULES, 0)}
     per_worker = [0] * workers
     status, message, interrupted_by = "complete", "", ""
     t0 = time.perf_counter()
@@ -414,6 +478,7 @@ def explore(spec: ObjectSpec, samples: int, out, seed: int = 0, workers: int = 1
             ds.append(run_id, ev.sample)
             counts["written"] += 1
             counts["homing"] += int(ev.sample.homing)
+            counts["rules"][ev.sample.rule] += 1
             per_worker[ev.worker] += 1
         elif ev.kind == "skipped":
             counts["skipped"] += 1
@@ -440,10 +505,15 @@ def explore(spec: ObjectSpec, samples: int, out, seed: int = 0, workers: int = 1
     end_error = None
     written, total = counts["written"], have + counts["written"]
     try:
+        if active is not None:
+            from .active import ActiveChooser
+
+            chooser = ActiveChooser(spec, config, active, start, int(seeds[-1].generate_state(1, np.uint64)[0] >> 1),
+                                    old["features"], old["displacement"])
         if progress is not None:
             progress(None, counts)
         if workers == 1:
-            for ev in explore_worker(spec, quota[0], seeds[0], 0, config, gui=gui, world=world):
+            for ev in explore_worker(spec, quota[0], seeds[0], 0, config, gui=gui, world=world, chooser=chooser):
                 if not handle(ev):
                     break
         else:
@@ -460,6 +530,8 @@ def explore(spec: ObjectSpec, samples: int, out, seed: int = 0, workers: int = 1
         status = "error"
         raise
     finally:
+        if chooser is not None:
+            chooser.close()
         try:
             ds.end_run(run_id, status)
             written, total = ds.count_run(run_id), len(ds)
@@ -471,7 +543,10 @@ def explore(spec: ObjectSpec, samples: int, out, seed: int = 0, workers: int = 1
                 signal.signal(signal.SIGTERM, prev_handler)
     summary = ExploreSummary(str(out), spec.name, run_id, written, total, counts["homing"], counts["skipped"],
                              time.perf_counter() - t0, status, message, requested=need, target=target,
-                             interrupted_by=interrupted_by)
+                             interrupted_by=interrupted_by, rules=dict(counts["rules"]),
+                             active=None if active is None else active.to_dict(),
+                             refits=0 if chooser is None else chooser.refits,
+                             refit_wait_seconds=0.0 if chooser is None else chooser.wait_seconds)
     if end_error is not None and status == "complete":
         raise end_error
     if status in ("stopped", "worker_lost", "error"):

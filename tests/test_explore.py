@@ -58,6 +58,8 @@ def test_short_exploration_is_plausible(tmp_path):
     assert np.mean(np.sum(u * d[:, :2], axis=1) > 0) > 0.9
     # consecutive samples chain: each push starts where the previous ended
     assert np.allclose(a["pose_before"][1:], a["pose_after"][:-1])
+    # random exploration's rules: "homing" exactly where the safe zone restricted the push
+    assert np.array_equal(a["rule"], np.where(a["homing"], "homing", "random"))
 
 
 def test_same_seed_same_samples(tmp_path):
