@@ -174,12 +174,15 @@ def _convex_ccw(v: np.ndarray) -> np.ndarray:
         raise ObjectSpecError("vertices must be at least 3 finite (x, y) points of a contour")
     if v.ndim != 2 or v.shape[1] != 2 or len(v) < 3 or not np.all(np.isfinite(v)):
         raise ObjectSpecError("vertices must be at least 3 finite (x, y) points of a contour")
+    if np.max(np.abs(v)) > 1e3:
+        raise ObjectSpecError(f"contour points lie up to {np.max(np.abs(v)):.3g} m from the origin; vertices are "
+                              "in meters (a unit mistake?)")
     # drop repeated points (including a closing copy of the first)
     keep = np.hypot(*(np.roll(v, -1, axis=0) - v).T) > 1e-9
     v = v[keep]
     if len(v) < 3:
         raise ObjectSpecError("contour is degenerate (fewer than 3 distinct points)")
-    e = np.roll(v, -1, axis=0) - v
+    e = (np.roll(v, -1, axis=0) - v) / np.max(np.abs(v))  # scaled first: huge coordinates must not overflow
     cross = e[:, 0] * np.roll(e, -1, axis=0)[:, 1] - e[:, 1] * np.roll(e, -1, axis=0)[:, 0]
     scale = np.max(np.hypot(e[:, 0], e[:, 1])) ** 2
     turning = cross / scale
