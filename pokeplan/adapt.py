@@ -236,7 +236,7 @@ class OnlineAdapter:
 
 PARAMS = ("ls_scale", "pusher_friction", "com_x", "com_y")
 SYNTHETIC_PUSHES = 256
-GAUSS_NEWTON_STEPS = 4
+GAUSS_NEWTON_STEPS = 2  # per push, from the last push's estimate (warm start)
 _PROXIES: dict = {}  # fingerprint -> physics proxy of a network (one process's cache)
 
 

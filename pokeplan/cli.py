@@ -94,7 +94,7 @@ def _realism_options(f):
                         help="Observation or execution noise (m, rad), repeatable, e.g. --noise obs=0.002,0.02.")(f)
 
 
-ADAPT_DEFAULT = False  # the measured choice: see experiments/results/bench_adapt.json
+ADAPT_DEFAULT = True  # the measured choice: fewer pushes and replans with a wrong centre of mass, none lost with the right one (experiments/results/bench_adapt.json)
 
 
 def _adapt_option(f):

@@ -239,7 +239,7 @@ class QuasiStaticModel:
     """
 
     def __init__(self, contour: Contour, *, ls_scale: float = 1.0, pusher_friction: float = 0.3,
-                 com=(0.0, 0.0), pusher_radius: float = 0.01, steps: int = DEFAULT_STEPS, _quad=None):
+                 com=(0.0, 0.0), pusher_radius: float = 0.01, steps: int = DEFAULT_STEPS, _quad=None, _ratio0=None):
         if not isinstance(contour, Contour):
             raise InvalidArgumentType(f"contour must be a Contour, got {type(contour).__name__}")
         self.contour = contour
@@ -249,7 +249,8 @@ class QuasiStaticModel:
         self.steps = integer(steps, "steps", 1, 1000)
         self.com = _check_com(contour, com)
         self._quad = _quad if _quad is not None else _Quadrature(contour.vertices, _LS_SAMPLES)
-        self.c0, self.pressure_clipped = _ratio(self._quad, self.com)
+        # _ratio0: (c0, clipped) of this centre of mass, from a model that differs in ls_scale or mu_p only
+        self.c0, self.pressure_clipped = _ratio0 if _ratio0 is not None else _ratio(self._quad, self.com)
         self.c = self.ls_scale * self.c0
         # the prediction loop works on points as complex numbers x + iy: contour arrays, (1, M)
         cv = contour.vertices[:, 0] + 1j * contour.vertices[:, 1]
@@ -284,8 +285,10 @@ class QuasiStaticModel:
         p = np.asarray(params, dtype=float)
         if p.shape != (4,):
             raise InvalidArgument(f"params must be [ls_scale, pusher_friction, com_x, com_y], got shape {p.shape}")
+        same_com = bool(np.all(p[2:] == self.com))  # the pressure (and c0) depend on the centre of mass only
         return QuasiStaticModel(self.contour, ls_scale=float(p[0]), pusher_friction=float(p[1]), com=p[2:],
-                                pusher_radius=self.pusher_radius, steps=self.steps, _quad=self._quad)
+                                pusher_radius=self.pusher_radius, steps=self.steps, _quad=self._quad,
+                                _ratio0=(self.c0, self.pressure_clipped) if same_com else None)
 
     def to_dict(self) -> dict:
         """A JSON-able description: contour vertices, parameters, pusher radius, steps."""
