@@ -473,12 +473,17 @@ def fit(data, out, max_epochs, patience, hidden, activation, eta, learning_rate,
         click.echo(json.dumps({"model": str(out_path), "kind": result.model.kind, **result.test.to_dict(),
                                "seconds": result.seconds, "best_epoch": result.best_epoch,
                                "config": None if cfg is None else cfg.to_dict(),
-                               "physics": result.model.meta.get("physics_fit", {}).get("parameters"),
+                               "physics": result.model.meta.get("physics_fit", {}).get("params"),
                                "baselines": {k: v.to_dict() for k, v in result.baselines.items()}}))
         return
     click.echo(_metrics_table({name: result.test, **{f"reference: {k}": v for k, v in result.baselines.items()}}))
-    click.echo(f"test split of {len(a['features'])} samples (seed {seed}); best epoch {result.best_epoch}; "
-               f"{result.seconds:.1f} s; wrote {out_path}")
+    phys = result.model.meta.get("physics_fit", {}).get("params")
+    if phys:
+        click.echo(f"physics: limit-surface scale {phys['ls_scale']:.3f}, pusher friction {phys['pusher_friction']:.3f}, "
+                   f"centre of mass ({phys['com_x'] * 1000:+.1f}, {phys['com_y'] * 1000:+.1f}) mm (training split)")
+    how = f"best epoch {result.best_epoch}" if result.train_loss else "least squares"
+    click.echo(f"test split of {len(a['features'])} samples (seed {seed}); {how}; {result.seconds:.1f} s; "
+               f"wrote {out_path}")
 
 
 @main.command()

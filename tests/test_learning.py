@@ -216,3 +216,47 @@ def test_a_run_with_adaptation_gives_the_planner_its_model_back():
     assert rec.success and rec.adaptation["method"] == "auto" and rec.adaptation["chosen"] in ("none", "physics", "last_layer")
     assert rec.adaptation["updates"] == rec.num_pushes
     assert rec.to_dict()["adaptation"]["updates"] == rec.num_pushes
+
+
+# --- the command line ------------------------------------------------------------------------------
+def _cli(*args):
+    from click.testing import CliRunner
+
+    from pokeplan.cli import main
+
+    res = CliRunner().invoke(main, [str(a) for a in args])
+    assert "Traceback" not in res.output
+    return res
+
+
+def test_cli_fits_each_kind_and_evaluates_it(explored, tmp_path):
+    path, _, _ = explored
+    for kind, extra in (("physics", []), ("residual", ["--ensemble", 2]), ("ensemble", ["--ensemble", 3])):
+        out = tmp_path / f"{kind}.safetensors"
+        res = _cli("fit", path, "--out", out, "--kind", kind, "--epochs", 40, "--json", *extra)
+        assert res.exit_code == 0, res.output
+        info = json.loads(res.output.splitlines()[-1])
+        assert info["kind"] == kind and info["translation_error_m"] < 0.012
+        assert (info["physics"] is None) == (kind == "ensemble")
+        res = _cli("evaluate", out, path, "--json")
+        assert res.exit_code == 0 and json.loads(res.output)["n"] == 400
+    res = _cli("plan", "--goal", "0.1,0.05,0.4", "--model", tmp_path / "ensemble.safetensors", "--risk", 0.5,
+               "--max-iterations", 3000, "--json")
+    assert res.exit_code == 0, res.output
+    assert json.loads(res.output)["status"] == "exact"
+
+
+def test_cli_refuses_search_for_other_kinds(explored, tmp_path):
+    path, _, _ = explored
+    res = _cli("fit", path, "--out", tmp_path / "m.safetensors", "--kind", "physics", "--search", 3)
+    assert res.exit_code == 2 and "--search tunes one network" in res.output
+    assert not (tmp_path / "m.safetensors").exists()
+
+
+def test_cli_run_reports_adaptation_and_no_adapt_turns_it_off():
+    res = _cli("run", "--goal", "0.12,0.04,0.5", "--object", "box_corner", "--json")
+    assert res.exit_code == 0, res.output
+    rec = json.loads(res.output)
+    assert rec["adaptation"]["method"] == "auto" and rec["adaptation"]["updates"] == rec["num_pushes"]
+    res = _cli("run", "--goal", "0.12,0.04,0.5", "--object", "box_corner", "--json", "--no-adapt")
+    assert res.exit_code == 0 and json.loads(res.output)["adaptation"] is None

@@ -68,6 +68,14 @@ def test_bench_protocol_pushnet_through_the_cli(tmp_path):
     text = (tmp_path / "protocol_tables.md").read_text()
     assert "| pn_polygon_01 |" in text and "| **all** |" in text and "Push-Net 97.88 % / 9.05 steps" in text
     assert "(n=20)" in text and "1 repeats" in text
+    rows = (tmp_path / "protocol_rows.jsonl").read_text().splitlines()
+    assert len(rows) == 20
+    # a second call resumes: every row is there, nothing runs again, the table is the same
+    res = CliRunner().invoke(main, ["bench", "--protocol", "pushnet", "--objects", "pn_polygon_01", "--tasks",
+                                    "reposition", "--policies", "grp", "--repeats", "1", "--world", WORLD,
+                                    "--out", str(tmp_path)])
+    assert res.exit_code == 0 and (tmp_path / "protocol_rows.jsonl").read_text().splitlines() == rows
+    assert (tmp_path / "protocol_tables.md").read_text() == text
     res = CliRunner().invoke(main, ["bench", "--protocol", "pushnet", "--objects", "pn_polygon_01", "--policies",
                                     "kayser", "--repeats", "1", "--out", str(tmp_path)])
     assert res.exit_code == 2 and "--models-dir is needed" in res.stderr
