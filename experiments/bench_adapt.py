@@ -31,7 +31,7 @@ from _results import save  # noqa: E402
 
 def run_one(job):
     from pokeplan.adapt import AdaptOptions
-    from pokeplan.bench import SCENE_PUSH_BUDGET, SCENE_QUERIES, TOLERANCES, _planner_tolerance, simulate_run
+    from pokeplan.bench import SCENE_PUSH_BUDGET, TOLERANCES, _planner_tolerance, simulate_run
     from pokeplan.execute import ExecutionOptions
 
     obj, model, method, goal, start, seed, scene = job

@@ -2,12 +2,17 @@
 
 Usage (from the repository root):
     python experiments/learning_curve.py [--object box_uniform] [--sizes 50,100,200,400,800,1600,3000]
-        [--seeds 0,1,2] [--kinds mlp,physics,residual] [--test-samples 1000]
+        [--seeds 0,1,2] [--kinds mlp,physics,residual,residual5,active_residual] [--active-max 800]
+        [--test-samples 1000]
         [--out experiments/results/learning_curve.json] [--plot experiments/results/learning_curve.png]
 
 For every seed, one random exploration of ``max(sizes)`` pushes in PyBullet (``data/curve/OBJECT_sSEED.sqlite``,
 resumed when it exists); a model of each kind is trained on its first N pushes (what a robot has
-after N pushes), with the usual 70/15/15 split of those N. Every point is scored on the same
+after N pushes), with the usual 70/15/15 split of those N. ``active_residual`` explores actively
+instead (``pokeplan explore --active residual``: 50 random pushes, then the push a residual
+ensemble disagrees on most, refitted every 100; ``data/curve/OBJECT_active_sSEED.sqlite``) up to
+``--active-max`` pushes and fits the residual model on its first N; ``residual5`` is the residual
+model with an ensemble of 5 networks (bootstrap resamples), also up to ``--active-max``. Every point is scored on the same
 held-out set of fresh pushes (``--test-samples`` from an exploration with seed 1000), never seen
 in training. The JSON holds every (kind, N, seed) score and the mean and spread over seeds; the
 plot shows the mean with the min-max band.
@@ -26,12 +31,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _results import save  # noqa: E402
 
 
-def _explored(spec, n, seed, folder):
+def _explored(spec, n, seed, folder, active: bool = False):
+    from pokeplan.active import ActiveOptions
     from pokeplan.dataset import Dataset
     from pokeplan.explore import explore
 
-    path = Path(folder) / f"{spec.name}_s{seed}.sqlite"
-    explore(spec, n, path, seed=seed, workers=1)
+    path = Path(folder) / f"{spec.name}{'_active' if active else ''}_s{seed}.sqlite"
+    explore(spec, n, path, seed=seed, workers=1, active=ActiveOptions(model="residual") if active else None)
     with Dataset.open(path) as ds:
         a = ds.arrays()
     return a["features"][:n], a["displacement"][:n]
@@ -42,7 +48,8 @@ def main():
     ap.add_argument("--object", default="box_uniform")
     ap.add_argument("--sizes", default="50,100,200,400,800,1600,3000")
     ap.add_argument("--seeds", default="0,1,2")
-    ap.add_argument("--kinds", default="mlp,physics,residual")
+    ap.add_argument("--kinds", default="mlp,physics,residual,residual5,active_residual")
+    ap.add_argument("--active-max", type=int, default=800)
     ap.add_argument("--test-samples", type=int, default=1000)
     ap.add_argument("--data-dir", default="data/curve")
     ap.add_argument("--out", default="experiments/results/learning_curve.json")
@@ -61,10 +68,18 @@ def main():
     rows = []
     for seed in seeds:
         f_all, y_all = _explored(spec, max(sizes), seed, args.data_dir)
+        if "active_residual" in kinds:
+            active_sizes = [n for n in sizes if n <= args.active_max]
+            f_act, y_act = _explored(spec, max(active_sizes), seed, args.data_dir, active=True)
         for n in sizes:
             for kind in kinds:
+                if kind in ("active_residual", "residual5") and n > args.active_max:
+                    continue
+                f, y = (f_act, y_act) if kind == "active_residual" else (f_all, y_all)
                 t0 = time.perf_counter()
-                res = fit_model(f_all[:n], y_all[:n], kind, spec, ModelConfig(), seed=seed)
+                fit_kind = "residual" if kind in ("active_residual", "residual5") else kind
+                res = fit_model(f[:n], y[:n], fit_kind, spec, ModelConfig(), seed=seed,
+                                members=5 if kind == "residual5" else 1)
                 m = Metrics.of(res.model.predict(f_test), y_test, 0.5)
                 rows.append({"kind": kind, "n": n, "seed": seed, "translation_mm": m.translation_error_m * 1000,
                              "angle_rad": m.angle_error_rad, "se2": m.se2_error,
@@ -75,6 +90,8 @@ def main():
     for kind in kinds:
         for n in sizes:
             rs = [r for r in rows if r["kind"] == kind and r["n"] == n]
+            if not rs:
+                continue
             summary[f"{kind}|{n}"] = {k: {"mean": float(np.mean([r[k] for r in rs])),
                                           "min": float(np.min([r[k] for r in rs])),
                                           "max": float(np.max([r[k] for r in rs]))}
@@ -90,9 +107,10 @@ def main():
         for ax, key, label in ((axes[0], "translation_mm", "translation error (mm)"),
                                (axes[1], "angle_rad", "angle error (rad)")):
             for kind in kinds:
-                s = [summary[f"{kind}|{n}"][key] for n in sizes]
-                ax.plot(sizes, [v["mean"] for v in s], marker="o", label=kind)
-                ax.fill_between(sizes, [v["min"] for v in s], [v["max"] for v in s], alpha=0.2)
+                ns = [n for n in sizes if f"{kind}|{n}" in summary]
+                s = [summary[f"{kind}|{n}"][key] for n in ns]
+                ax.plot(ns, [v["mean"] for v in s], marker="o", label=kind)
+                ax.fill_between(ns, [v["min"] for v in s], [v["max"] for v in s], alpha=0.2)
             ax.set_xscale("log")
             ax.set_yscale("log")
             ax.set_xlabel("training pushes")

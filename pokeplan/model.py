@@ -38,7 +38,7 @@ import numpy as np
 from . import __version__, se2
 from .errors import InvalidArgument, InvalidArgumentType, PokeplanError
 from .files import atomic_write, check_output
-from .validate import integer, number
+from .validate import integer, number, push_features
 from .validate import seed as validate_seed
 
 __all__ = [
@@ -447,20 +447,7 @@ def check_same_object(model: "ForwardModel", spec, force: bool = False, what: st
                      "(--force evaluates anyway)")
 
 
-def _checked_features(features) -> np.ndarray:
-    """Features as a float (N, 5) array; InvalidArgument(Type) for another shape or a NaN / inf."""
-    if np.iscomplexobj(features):
-        raise InvalidArgumentType("features must be real numbers, not complex")
-    try:
-        f = np.asarray(features, dtype=float)
-    except (TypeError, ValueError):
-        raise InvalidArgumentType("features must be an (N, 5) array of numbers") from None
-    if f.ndim != 2 or f.shape[1] != 5:
-        raise InvalidArgument(f"push features must have shape (N, 5), got {f.shape}")
-    if not np.isfinite(f).all():
-        row = int(np.flatnonzero(~np.isfinite(f).all(axis=1))[0])
-        raise InvalidArgument(f"features hold NaN or infinite values (row {row}: {f[row].tolist()})")
-    return f
+_checked_features = push_features  # the shared check of pokeplan.validate
 
 
 def _flush_subnormals(a: np.ndarray) -> np.ndarray:

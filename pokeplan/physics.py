@@ -82,7 +82,7 @@ import numpy as np
 from . import se2
 from .errors import InvalidArgument, InvalidArgumentType, ObjectSpecError
 from .objects import Contour, ObjectSpec
-from .validate import integer, number
+from .validate import integer, number, push_features
 
 __all__ = [
     "PARAM_NAMES",
@@ -207,19 +207,7 @@ def _check_com(contour: Contour, com) -> np.ndarray:
     return c
 
 
-def _checked_features(features) -> np.ndarray:
-    if np.iscomplexobj(features):
-        raise InvalidArgumentType("features must be real numbers, not complex")
-    try:
-        f = np.asarray(features, dtype=float)
-    except (TypeError, ValueError):
-        raise InvalidArgumentType("features must be an (N, 5) array of numbers") from None
-    if f.ndim != 2 or f.shape[1] != 5:
-        raise InvalidArgument(f"push features must have shape (N, 5), got {f.shape}")
-    if not np.isfinite(f).all():
-        row = int(np.flatnonzero(~np.isfinite(f).all(axis=1))[0])
-        raise InvalidArgument(f"features hold NaN or infinite values (row {row}: {f[row].tolist()})")
-    return f
+_checked_features = push_features  # the shared check of pokeplan.validate
 
 
 # --- the model -------------------------------------------------------------------------

@@ -21,7 +21,7 @@ import numpy as np
 
 from .errors import InvalidArgument, InvalidArgumentType, PokeplanError
 
-__all__ = ["integer", "seed", "number", "pose", "read_text", "parse_toml", "MAX_SEED", "MAX_POSE_ANGLE"]
+__all__ = ["integer", "seed", "push_features", "number", "pose", "read_text", "parse_toml", "MAX_SEED", "MAX_POSE_ANGLE"]
 
 MAX_SEED = 2**63 - 1
 MAX_POSE_ANGLE = 1000.0  # rad: a pose angle beyond this is a unit mistake, not a turn
@@ -117,3 +117,20 @@ def parse_toml(text: str, where: str, error: type[PokeplanError] = PokeplanError
         raise error(f"{where}: malformed TOML: {exc}") from None
     except RecursionError:
         raise error(f"{where}: malformed TOML: nested too deeply") from None
+
+
+def push_features(features) -> np.ndarray:
+    """Push features as a float (N, 5) array; InvalidArgument(Type) for another shape or a NaN / inf
+    (a silent NaN displacement would turn into a NaN pose downstream)."""
+    if np.iscomplexobj(features):
+        raise InvalidArgumentType("features must be real numbers, not complex")
+    try:
+        f = np.asarray(features, dtype=float)
+    except (TypeError, ValueError):
+        raise InvalidArgumentType("features must be an (N, 5) array of numbers") from None
+    if f.ndim != 2 or f.shape[1] != 5:
+        raise InvalidArgument(f"push features must have shape (N, 5), got {f.shape}")
+    if not np.isfinite(f).all():
+        row = int(np.flatnonzero(~np.isfinite(f).all(axis=1))[0])
+        raise InvalidArgument(f"features hold NaN or infinite values (row {row}: {f[row].tolist()})")
+    return f

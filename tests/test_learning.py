@@ -11,7 +11,7 @@ from pokeplan.composite import CompositeModel, fit_model
 from pokeplan.dataset import Dataset
 from pokeplan.errors import InvalidArgument
 from pokeplan.explore import explore
-from pokeplan.model import ForwardModel, ModelConfig, ModelError, fit, load_model
+from pokeplan.model import ForwardModel, ModelConfig, ModelError, load_model
 from pokeplan.objects import load_object
 
 FAST = ModelConfig(max_epochs=120, patience=25)
@@ -114,7 +114,7 @@ def test_physics_and_residual_models_fit_round_trip_and_load_by_name(kind, explo
     # fitted on real pushes of a uniform box: the centre of mass stays near the centre
     assert np.hypot(*m.prior.com) < 0.005
     assert res.test.translation_error_m < 0.008 and res.test.angle_error_rad < 0.09
-    path = m.save(tmp_path / f"box_{kind}.safetensors")
+    m.save(tmp_path / f"box_{kind}.safetensors")
     monkeypatch.setenv("POKEPLAN_MODELS", str(tmp_path))
     back = load_model(f"box_{kind}")
     f = _pushes(spec, rng, 20)
