@@ -2,7 +2,7 @@
 
 Usage (from the repository root):
     python experiments/bench_adapt.py [--trials 20] [--seed 0] [--workers 2] [--model box_uniform]
-        [--objects box_uniform,box_biased,box_corner] [--methods none,auto] [--scene u_trap]
+        [--objects box_uniform,box_biased,box_corner] [--methods none,auto] [--scene u_trap] [--risk 0]
         [--out experiments/results/bench_adapt.json]
 
 Every object in ``--objects`` is simulated in PyBullet and planned for with ``--model`` (a model of
@@ -34,13 +34,14 @@ def run_one(job):
     from pokeplan.bench import SCENE_PUSH_BUDGET, TOLERANCES, _planner_tolerance, simulate_run
     from pokeplan.execute import ExecutionOptions
 
-    obj, model, method, goal, start, seed, scene = job
+    obj, model, method, goal, start, seed, scene, risk = job
     budget = SCENE_PUSH_BUDGET if scene else 25
     opts = ExecutionOptions(max_pushes=budget, adapt=method != "none",
                             adapt_options=None if method == "none" else AdaptOptions(method=method))
     tol = TOLERANCES["pushnet"]
     rec = simulate_run(goal, start, obj, model, scene, "kayser", "both", seed=seed, success_tolerance=tol,
-                       plan_tolerance=_planner_tolerance("both", tol), options=opts)
+                       plan_tolerance=_planner_tolerance("both", tol), options=opts,
+                       planner_options={"risk": risk} if risk else None)
     calls = len(rec.plans)
     return {"object": obj, "method": method, "seed": seed, "success": rec.success, "pushes": rec.num_pushes,
             "replans": rec.num_replans, "plan_calls": calls,
@@ -57,6 +58,7 @@ def main():
     ap.add_argument("--objects", default="box_uniform,box_biased,box_corner")
     ap.add_argument("--methods", default="none,auto")
     ap.add_argument("--scene", default=None)
+    ap.add_argument("--risk", type=float, default=0.0)
     ap.add_argument("--out", default="experiments/results/bench_adapt.json")
     args = ap.parse_args()
     from pokeplan.bench import SCENE_QUERIES, make_trials
@@ -68,7 +70,8 @@ def main():
     else:
         trials = make_trials(["both"], [args.model], args.trials, seed=args.seed)
         queries = [(t.goal, t.start, t.index) for t in trials]
-    jobs = [(o, args.model, m, g, s, seed, args.scene) for o in objects for m in methods for g, s, seed in queries]
+    jobs = [(o, args.model, m, g, s, seed, args.scene, args.risk) for o in objects for m in methods
+            for g, s, seed in queries]
     t0 = time.perf_counter()
     with mp.get_context("spawn").Pool(args.workers) as pool:
         rows = pool.map(run_one, jobs, chunksize=1)
