@@ -68,7 +68,7 @@ def main():
         start, goal = SCENE_QUERIES[args.scene]
         queries = [(goal, start, args.seed + i) for i in range(args.trials)]
     else:
-        trials = make_trials(["both"], [args.model], args.trials, seed=args.seed)
+        trials = make_trials(["both"], ["box_uniform"], args.trials, seed=args.seed)  # goals depend on seed, task, index only
         queries = [(t.goal, t.start, t.index) for t in trials]
     jobs = [(o, args.model, m, g, s, seed, args.scene, args.risk) for o in objects for m in methods
             for g, s, seed in queries]
