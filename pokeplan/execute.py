@@ -32,7 +32,7 @@ from . import se2
 from .errors import InvalidArgumentType
 from .adapt import AdaptOptions, OnlineAdapter
 from .objects import ObjectSpec, Push
-from .planner import GoalRegion, Plan, Planner
+from .planner import GoalRegion, Plan, Planner, PlanningError
 from . import validate
 from .validate import integer, number
 from .worlds import ObjectLost, check_world
@@ -207,12 +207,21 @@ class Executor:
                              None if adapter is None else adapter.summary())
 
         def replan(at):
-            p = self.planner.plan(at, goal, time_limit=opt.plan_time_limit,
-                                  seed=(seed + len(plans)) % (validate.MAX_SEED + 1),
-                                  start_may_touch=bool(plans))  # after a push the object may rest on a wall
+            """The next plan; after the first, None for a pose no plan can start from (the object was
+            pushed off the workspace or into an obstacle; the reason goes to ``unplannable``)."""
+            try:
+                p = self.planner.plan(at, goal, time_limit=opt.plan_time_limit,
+                                      seed=(seed + len(plans)) % (validate.MAX_SEED + 1),
+                                      start_may_touch=bool(plans))  # after a push the object may rest on a wall
+            except PlanningError as exc:
+                if not plans:
+                    raise  # the query itself cannot be posed
+                unplannable.append(str(exc))
+                return None
             plans.append(p)
             return p
 
+        unplannable: list[str] = []
         if region.contains(pose[None])[0]:
             return finish("goal_reached")
         plan = replan(pose)
@@ -226,6 +235,8 @@ class Executor:
                 plan_t0 = time.perf_counter()
                 plan = replan(pose)
                 i = 0
+                if plan is None:
+                    return finish("plan_failed", f"no plan from the observed pose: {unplannable[-1]}")
                 if plan.num_pushes == 0:
                     return finish("plan_failed", f"no plan from the observed pose ({plan.status})")
                 if steps:
@@ -262,6 +273,8 @@ class Executor:
                 plan_time = time.perf_counter() - tp
                 i = 0
                 steps.append(Step(push, planned, pose, True, why, exec_time, plan_time))
+                if plan is None:
+                    return finish("plan_failed", f"no plan from the observed pose: {unplannable[-1]}")
                 if plan.num_pushes == 0:
                     return finish("plan_failed", f"no plan from the observed pose ({plan.status})")
             else:

@@ -95,6 +95,21 @@ def test_replans_only_when_disturbed(model):
             assert rec.num_replans == 0
 
 
+def test_an_object_pushed_off_the_workspace_ends_the_run_as_a_plan_failure(model):
+    """A push that leaves the object where no plan can start (here: shoved past the workspace's
+    edge) ends the run with reason plan_failed and the planner's reason, not an exception."""
+    planner = Planner(model)
+    with PushWorld(load_object("box_uniform")) as world:
+        def shove(w, i):
+            if i == 0:
+                w.reset_object((0.47, 0.0, 0.0))  # on PyBullet's table, its footprint past the workspace
+
+        sim = SimulatedWorld(world, shove)
+        rec = Executor(planner, sim.observe, sim.execute).run((0.2, 0.1, 0.0), seed=0)
+    assert rec.reason == "plan_failed" and not rec.success and rec.num_pushes == 1
+    assert "outside the workspace" in rec.message and rec.steps[0].replanned
+
+
 def test_grp_reaches_a_straight_repositioning_goal():
     spec = load_object("box_uniform")
     goal = np.array([0.2, 0.0, 0.0])
