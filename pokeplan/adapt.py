@@ -48,6 +48,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import InvalidArgument, InvalidArgumentType
+from .physics import PARAM_NAMES as PARAMS  # (ls_scale, pusher_friction, com_x, com_y)
 from .validate import integer, number
 
 __all__ = ["AdaptOptions", "OnlineAdapter", "ADAPT_METHODS"]
@@ -234,7 +235,6 @@ class OnlineAdapter:
         return {"method": self.method, "updates": self.updates, "window_pushes": self.pushes, **self.last_info}
 
 
-PARAMS = ("ls_scale", "pusher_friction", "com_x", "com_y")
 SYNTHETIC_PUSHES = 256
 GAUSS_NEWTON_STEPS = 2  # per push, from the last push's estimate (warm start)
 _PROXIES: dict = {}  # fingerprint -> physics proxy of a network (one process's cache)
@@ -253,7 +253,7 @@ def physics_proxy(model):
         raise InvalidArgument("adaptation needs a model that says which object it was trained for")
     spec = ObjectSpec.from_dict(model.object_spec)
     f = _synthetic_pushes(spec.contour, seed=1)
-    proxy, _ = fit_physics(spec.contour, f, model.predict(f), eta=model.eta)
+    proxy, _ = fit_physics(spec, f, model.predict(f), eta=model.eta)
     if len(_PROXIES) >= 256:
         _PROXIES.clear()
     _PROXIES[key] = proxy
@@ -304,9 +304,11 @@ def _feasible(contour, theta, theta0) -> np.ndarray:
     """Parameters clipped to a trust region around the start values ``theta0`` (the limit-surface
     scale within a factor 2, the pusher friction within [0, max(1, 2 mu0)]) and to where the physics
     model is defined (the centre of mass 2 mm inside the footprint)."""
+    from .physics import MAX_PUSHER_FRICTION
+
     t = np.array(theta, float)
     t[0] = min(max(t[0], 0.5 * theta0[0]), 2.0 * theta0[0])
-    t[1] = min(max(t[1], 0.0), max(1.0, 2.0 * theta0[1]))
+    t[1] = min(max(t[1], 0.0), max(1.0, 2.0 * theta0[1]), MAX_PUSHER_FRICTION)
     for shrink in (1.0, 0.9, 0.75, 0.5, 0.25, 0.0):
         if contour.contains(t[None, 2:] * shrink, margin=0.002)[0]:
             t[2:] *= shrink

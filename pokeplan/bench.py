@@ -346,6 +346,12 @@ ROW_KEYS = {"key": str, "policy": str, "task": str, "object": str, "tolerance": 
             "pushes": int}
 
 
+def check_rows_path(path) -> None:
+    """Raise unless ``path`` (a rows file to resume and append to) is absent or a regular file."""
+    if Path(path).is_symlink() or (Path(path).exists() and not Path(path).is_file()):
+        raise PokeplanError(f"{path} is not a regular file (a link or a pipe?); give a fresh --out folder")
+
+
 def read_rows(path, keys: dict | None = None) -> list[dict]:
     """The rows of a ``rows.jsonl`` that :func:`run_bench` wrote (or, with ``keys``, rows with those
     fields and types). Lines that are not such a row (a line cut by an interrupted run, a foreign or
@@ -396,8 +402,8 @@ def run_bench(trials, policies, out: Path | None = None, workers: int = 2, max_p
         from .files import check_output
 
         check_output(out, (), "out")
-    if out is not None and (Path(out).is_symlink() or (Path(out).exists() and not Path(out).is_file())):
-        raise PokeplanError(f"{out} is not a regular file (a link or a pipe?); give a fresh --out folder")
+    if out is not None:
+        check_rows_path(out)
     done: dict[tuple[str, str], dict] = {}
     if out is not None and Path(out).exists():
         for r in read_rows(out):

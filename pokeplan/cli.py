@@ -397,8 +397,9 @@ def _metrics_table(rows: dict) -> str:
 @click.option("--kind", type=click.Choice(["mlp", "physics", "residual", "ensemble"]), default="mlp",
               show_default=True, help="A network, the analytic quasi-static model, physics + network residual, "
                                       "or an ensemble of networks.")
-@click.option("--ensemble", "members", default=1, show_default=True, type=int,
-              help="Networks (bootstrap resamples) of an ensemble or residual model; 'ensemble' defaults to 5.")
+@click.option("--ensemble", "members", default=None, type=int,
+              help="Networks (bootstrap resamples): of --kind ensemble [default: 5, at least 2], of --kind "
+                   "residual [default: 1], or with --kind mlp an ensemble of that many.")
 @click.option("--json", "as_json", is_flag=True, help="Print the metrics as JSON.")
 def fit(data, out, max_epochs, patience, hidden, activation, eta, learning_rate, weight_decay, batch_size, n_trials,
         seed, plot, kind, members, as_json):
@@ -417,7 +418,13 @@ def fit(data, out, max_epochs, patience, hidden, activation, eta, learning_rate,
     spec, a, ids = _load_training_data(data)
     fm.check_training_data(a["features"], a["displacement"], ids)
     quiet = as_json or None
+    if members is None:
+        members = 5 if kind == "ensemble" else 1
     members = validate.integer(members, "--ensemble", 1, 64)
+    if kind == "physics" and members != 1:
+        raise click.UsageError("--ensemble is for networks; --kind physics has none")
+    if kind == "ensemble" and members < 2:
+        raise click.UsageError(f"--kind ensemble needs at least 2 networks, got --ensemble {members}")
     if n_trials != 0 and (kind != "mlp" or members > 1):
         raise click.UsageError("--search tunes one network (--kind mlp); train the other kinds with the "
                                "configuration it found")
@@ -763,14 +770,17 @@ def bench(tasks, objects, policies, pushnet_path, n_trials, scenes, scene_object
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise PokeplanError(f"cannot create {out_dir}: {exc.strerror}") from None
+    from .worlds import factory_name
+
+    bm.check_rows_path(out_dir / "rows.jsonl")
+    _check_resume_settings(out_dir, {"protocol": "standard", "seed": seed, "adapt": adapt,
+                                     "world": factory_name(world), "realism": realism.describe()})
     bar = tqdm(total=len(trial_list) * len(policy_list), desc="bench", unit="run", file=sys.stderr, delay=0.5,
                disable=as_json or None)
     rows = bm.run_bench(trial_list, policy_list, out_dir / "rows.jsonl", workers=workers,
                         progress=lambda r: bar.update(1), pushnet=pushnet_path, world=world, realism=realism,
                         adapt=adapt)
     bar.close()
-    from .worlds import factory_name
-
     text = (f"Settings: world {factory_name(world)}; {realism.describe()}; seed {seed}; "
             f"adaptation {'on' if adapt else 'off'}.\n\n" + bm.tables(rows))
     atomic_write(out_dir / "tables.md", lambda fh: fh.write(text), text=True, what="tables")
@@ -779,6 +789,27 @@ def bench(tasks, objects, policies, pushnet_path, n_trials, scenes, scene_object
     else:
         click.echo(text)
         click.echo(f"rows: {out_dir / 'rows.jsonl'}; tables: {out_dir / 'tables.md'}")
+
+
+def _check_resume_settings(out_dir: Path, settings: dict) -> None:
+    """Rows in ``out_dir`` are resumed only when they were made with these ``settings`` (written to
+    OUT/settings.json): a rerun with another seed, noise, world or adaptation gives a one-line error
+    instead of mixing two experiments in one table. A folder from before this check is resumed."""
+    from .files import atomic_write
+
+    path = out_dir / "settings.json"
+    if path.is_file():
+        try:
+            old = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, ValueError, RecursionError):
+            raise PokeplanError(f"{path} is not readable JSON; give a fresh --out folder") from None
+        if not isinstance(old, dict):
+            raise PokeplanError(f"{path} is not a settings object; give a fresh --out folder")
+        diff = [f"{k} {old.get(k)!r} there, {v!r} now" for k, v in settings.items() if old.get(k) != v]
+        if diff:
+            raise PokeplanError(f"{out_dir} holds rows made with other settings ({'; '.join(diff)[:240]}); "
+                                "give a fresh --out folder")
+    atomic_write(path, lambda fh: fh.write(json.dumps(settings, sort_keys=True) + "\n"), text=True, what="settings")
 
 
 def _bench_pushnet_protocol(tasks, objects, policies, repeats, seed, models_dir, world, realism, pushnet_path,
@@ -797,6 +828,11 @@ def _bench_pushnet_protocol(tasks, objects, policies, repeats, seed, models_dir,
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise PokeplanError(f"cannot create {out_dir}: {exc.strerror}") from None
+    pp.check_models_dir(policies, models_dir)
+    bm.check_rows_path(out_dir / "protocol_rows.jsonl")
+    _check_resume_settings(out_dir, {"protocol": "pushnet", "seed": seed, "adapt": adapt, "world": factory_name(world),
+                                     "realism": realism.describe(), "models_dir": None if models_dir is None else
+                                     str(Path(models_dir).resolve())})
     rows_path = out_dir / "protocol_rows.jsonl"
     done = {}
     if rows_path.exists():

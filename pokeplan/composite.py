@@ -154,7 +154,7 @@ def fit_model(features, targets, kind: str = "mlp", spec=None, config: ModelConf
             parameters by least squares) or ``residual`` (physics prior + networks).
         spec: the :class:`pokeplan.objects.ObjectSpec` (its contour is the physics
             model's footprint; stored in the model).
-        members: networks of an ensemble or residual model (bootstrap resamples).
+        members: networks of an ensemble (at least 2) or residual model (bootstrap resamples).
     The physics parameters are fitted on the training split only; every kind is scored
     on the same test split (:func:`pokeplan.model.split_indices` with ``seed``).
     """
@@ -168,7 +168,9 @@ def fit_model(features, targets, kind: str = "mlp", spec=None, config: ModelConf
         raise InvalidArgument(f"kind must be one of {', '.join(fm.MODEL_KINDS)}, got {kind!r:.30}")
     members = integer(members, "members", 1, 64)
     if kind == "ensemble" and members < 2:
-        members = 5
+        raise InvalidArgument(f"an ensemble needs at least 2 members, got {members}")
+    if kind == "physics" and members != 1:
+        raise InvalidArgument(f"a physics model has no networks; members must be 1, got {members}")
     object_spec = spec.to_dict() if spec is not None else {}
     if kind in ("mlp", "ensemble"):
         return fm.fit(features, targets, config, seed=seed, object_spec=object_spec, progress=progress,

@@ -27,10 +27,11 @@ Schema (version 2):
             rule)                                     which rule chose the push: RULES
 
 Version 1 had no ``rule`` column. A version-1 file reads as it is (the rule
-derived: "homing" where homing is 1, else "random"); a writer that opens one
-(a resume) migrates it to version 2 in one transaction (add the column, fill
-it the same way, set the version), and only after every check above passed:
-a file the writer refuses is left as it was, whatever its version.
+derived: "homing" where homing is 1, else "random"); a writer that resumes one
+migrates it to version 2 in one transaction (add the column, fill it the same
+way, set the version) when its run begins, so only after every check above
+passed and only when samples are to be added: a file the writer refuses, or a
+resume with nothing to add, leaves it as it was.
 """
 
 from __future__ import annotations
@@ -134,7 +135,7 @@ class Dataset:
     def __init__(self, path: Path, conn: sqlite3.Connection, spec: ObjectSpec, writable: bool,
                  lock_fd: int | None = None, version: int = SCHEMA_VERSION):
         self.path = path
-        self.version = version  # the file's schema version (a writer has migrated a version-1 file to 2)
+        self.version = version  # the file's schema version (a writer's begin_run migrates a version-1 file to 2)
         self._select = ", ".join(_NAMES if version >= 2 else (*_NAMES_V1, f"{_RULE_V1} AS rule"))
         self._conn = conn
         self.spec = spec
@@ -215,13 +216,7 @@ class Dataset:
                 _pragmas(conn)
             except sqlite3.Error as exc:
                 raise DatasetError(f"cannot append to {path}: {exc}") from None
-            try:
-                if version < SCHEMA_VERSION:  # every check passed: now the file may change
-                    _migrate_v1(conn, path)
-            except BaseException:
-                conn.close()
-                raise
-            ds = cls(path, conn, have, writable=True, lock_fd=lock_fd)
+            ds = cls(path, conn, have, writable=True, lock_fd=lock_fd, version=version)
         except BaseException:
             if lock_fd is not None:
                 os.close(lock_fd)
@@ -246,6 +241,10 @@ class Dataset:
 
     def begin_run(self, seed: int, workers: int, requested: int, config: dict) -> int:
         """Record the start of an exploration run; returns its id. ``requested``: samples it is to add."""
+        if self.version < SCHEMA_VERSION:  # the first write of a new run: a version-1 file becomes version 2
+            _migrate_v1(self._conn, self.path)
+            self.version = SCHEMA_VERSION
+            self._select = ", ".join(_NAMES)
         cur = self._write(
             "INSERT INTO runs (seed, workers, requested, started_utc, config, status) "
             "VALUES (?, ?, ?, ?, ?, 'running')",

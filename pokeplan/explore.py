@@ -247,11 +247,11 @@ def explore_worker(spec: ObjectSpec, n: int, seed_seq: np.random.SeedSequence, w
                 yield WorkerEvent("skipped", worker, message="no_contact")
                 continue
             feats = spec.features(control[None])[0]
-            choose.observe(feats, disp)
             yield WorkerEvent("sample", worker, Sample(
                 worker=worker, seq=seq, seed=seed_int, s=float(control[0]), features=feats,
                 displacement=disp, pose_before=before, pose_after=pose,
                 homing=rule.endswith("homing"), timestamp=time.time(), rule=rule))
+            choose.observe(feats, disp)  # after the writer has the sample: a refit that fails loses no push
             seq += 1
             skipped_in_a_row = 0
     finally:

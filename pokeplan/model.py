@@ -48,7 +48,7 @@ __all__ = [
     "read_model_file", "write_model_file", "is_model",
 ]
 
-FORMAT_VERSION = 2  # 2: the file names its kind (mlp, physics, residual, ensemble); 1 is read as mlp
+FORMAT_VERSION = 2  # 2: the file names its kind (physics, residual, ensemble); one network is written as 1 (no kind)
 _META_KEY = "pokeplan_model"
 MIN_SAMPLES = 50
 ACTIVATIONS = ("relu", "tanh", "elu")
@@ -315,8 +315,8 @@ class ForwardModel:
         """Write the model atomically (temporary file, then rename). Refuses a path that is
         one of ``inputs``, the dataset the model was trained on (``meta["dataset"]``), or any
         existing SQLite dataset."""
-        meta = dict(self.meta, format_version=FORMAT_VERSION, kind=self.kind, config=self.config.to_dict(),
-                    layers=len(self.weights))
+        # one network keeps format 1 (no kind: an older pokeplan reads it); the other kinds are format 2
+        meta = dict(self.meta, format_version=1, config=self.config.to_dict(), layers=len(self.weights))
         return write_model_file(path, self.tensors(), meta, inputs)
 
     @classmethod

@@ -165,6 +165,12 @@ def _stats(rates, steps, n) -> dict:
             "steps_std": float(np.std(steps)) if steps else None}
 
 
+def check_models_dir(policies, models_dir) -> None:
+    """The Kayser policies need ``models_dir`` (one model per uniform prism)."""
+    if models_dir is None and any(p.startswith("kayser") for p in policies):
+        raise InvalidArgument("models_dir is needed for the Kayser policy: one model per uniform prism")
+
+
 def run_protocol(trials, policy: str = "kayser", models_dir=None, max_pushes: int = 25, world=None,
                  realism=None, pushnet=None, progress=None, workers: int = 1, adapt: bool = False) -> list[dict]:
     """Run ``trials`` (from :func:`protocol_trials`) for one policy; returns rows in the trials' order.
@@ -186,8 +192,7 @@ def run_protocol(trials, policy: str = "kayser", models_dir=None, max_pushes: in
     workers = validate.integer(workers, "workers", 1, 64)
     if isinstance(trials, (str, bytes)) or not all(isinstance(t, ProtocolTrial) for t in trials):
         raise InvalidArgument("trials must be ProtocolTrials (from protocol_trials)")
-    if policy.startswith("kayser") and models_dir is None:
-        raise InvalidArgument("models_dir is needed for the Kayser policy: one model per uniform prism")
+    check_models_dir([policy], models_dir)
     if not isinstance(adapt, bool):
         raise InvalidArgument(f"adapt must be True or False, got {adapt!r:.20}")
     jobs = [(t, policy, None if models_dir is None else str(models_dir), max_pushes, world, realism,

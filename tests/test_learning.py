@@ -101,7 +101,8 @@ def test_one_network_files_still_load_as_networks(tmp_path, explored):
     assert isinstance(m, ForwardModel) and m.kind == "mlp"
     path = m.save(tmp_path / "again.safetensors")
     meta = json.loads(path.read_bytes()[8:8 + int.from_bytes(path.read_bytes()[:8], "little")])["__metadata__"]
-    assert json.loads(meta["pokeplan_model"])["kind"] == "mlp"
+    doc = json.loads(meta["pokeplan_model"])
+    assert doc["format_version"] == 1 and "kind" not in doc  # what an older pokeplan reads
     assert isinstance(load_model(path), ForwardModel)
 
 
@@ -260,3 +261,38 @@ def test_cli_run_reports_adaptation_and_no_adapt_turns_it_off():
     assert rec["adaptation"]["method"] == "auto" and rec["adaptation"]["updates"] == rec["num_pushes"]
     res = _cli("run", "--goal", "0.12,0.04,0.5", "--object", "box_corner", "--json", "--no-adapt")
     assert res.exit_code == 0 and json.loads(res.output)["adaptation"] is None
+
+
+def test_the_executor_gives_the_planner_its_model_back_and_never_writes_it(tmp_path):
+    """After a run with adaptation, and after one whose world raises, the planner holds the very
+    model it started with, and the model file is byte for byte unchanged."""
+    import hashlib
+
+    from pokeplan.execute import ExecutionOptions, Executor, SimulatedWorld
+    from pokeplan.planner import Planner
+    from pokeplan.worlds import make_world
+
+    path = load_model("box_uniform").save(tmp_path / "box.safetensors")
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()
+    planner = Planner(str(path))
+    start_model = planner.model
+    world = make_world(load_object("box_corner"), None, 0, False)
+    try:
+        sim = SimulatedWorld(world)
+        rec = Executor(planner, sim.observe, sim.execute, ExecutionOptions(adapt=True)).run((0.12, 0.04, 0.4))
+        assert rec.adaptation["updates"] >= 1 and planner.model is start_model
+
+        calls = []
+
+        def broken(push):
+            sim.execute(push)
+            calls.append(push)
+            if len(calls) == 2:
+                raise RuntimeError("the arm stopped")
+
+        with pytest.raises(RuntimeError, match="the arm stopped"):
+            Executor(planner, sim.observe, broken, ExecutionOptions(adapt=True)).run((-0.1, 0.1, 1.0))
+        assert planner.model is start_model
+    finally:
+        world.close()
+    assert hashlib.sha256(path.read_bytes()).hexdigest() == digest

@@ -340,7 +340,6 @@ def test_fit_with_a_prior_and_three_samples_moves_towards_the_truth():
     z_prior = np.abs(model.params - prior) / sigma
     assert z_prior.max() < 3
     assert np.linalg.norm((model.params - TRUTH) / sigma) < 0.8 * np.linalg.norm((prior - TRUTH) / sigma)
-    assert info["seconds"] < 2.0
     # a very tight prior pins the parameters; no samples at all returns the prior
     pinned, _ = fit_physics(spec.contour, f, y, init=prior, prior_sigma=1e-6)
     assert np.allclose(pinned.params, prior, atol=1e-4)

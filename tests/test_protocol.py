@@ -76,6 +76,12 @@ def test_bench_protocol_pushnet_through_the_cli(tmp_path):
                                     "--out", str(tmp_path)])
     assert res.exit_code == 0 and (tmp_path / "protocol_rows.jsonl").read_text().splitlines() == rows
     assert (tmp_path / "protocol_tables.md").read_text() == text
+    # rows of other settings are never mixed in: another seed is a one-line error, the rows stay
+    res = CliRunner().invoke(main, ["bench", "--protocol", "pushnet", "--objects", "pn_polygon_01", "--tasks",
+                                    "reposition", "--policies", "grp", "--repeats", "1", "--world", WORLD,
+                                    "--seed", "1", "--out", str(tmp_path)])
+    assert res.exit_code == 2 and "holds rows made with other settings (seed 0 there, 1 now)" in res.stderr
+    assert (tmp_path / "protocol_rows.jsonl").read_text().splitlines() == rows
     res = CliRunner().invoke(main, ["bench", "--protocol", "pushnet", "--objects", "pn_polygon_01", "--policies",
                                     "kayser", "--repeats", "1", "--out", str(tmp_path)])
     assert res.exit_code == 2 and "--models-dir is needed" in res.stderr
