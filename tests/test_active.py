@@ -217,6 +217,10 @@ def test_a_version_1_file_reads_with_derived_rules_and_migrates_when_resumed(ran
     res = CliRunner().invoke(main, ["dataset", "info", str(path), "--json"])
     assert res.exit_code == 0 and json.loads(res.stdout)["rules"] == counts
     assert _sha(path) == before  # reading never changes it
+    # a resume with nothing to add leaves it a version-1 file (an older pokeplan still reads it)
+    assert explore(SPEC, 60, path, seed=0, workers=1).status == "complete"
+    with Dataset.open(path) as ds:
+        assert ds.version == 1 and len(ds) == 60
 
     s = explore(SPEC, 70, path, seed=0, workers=1,
                 active=ActiveOptions("ensemble", refit_every=1000, members=2, **FAST))
