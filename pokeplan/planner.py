@@ -32,7 +32,7 @@ import numpy as np
 from . import se2
 from .collision import CollisionChecker
 from . import validate
-from .errors import InvalidArgumentType, MissingDependency, PokeplanError
+from .errors import InvalidArgument, InvalidArgumentType, MissingDependency, PokeplanError
 from .model import ForwardModel, load_model
 from .objects import ObjectSpec, PushBounds
 from .scene import Scene, load_scene
@@ -145,8 +145,10 @@ class PlannerOptions:
     :class:`pokeplan.pushnet.policy.PushNetScorer`; the model still propagates.
     risk: score penalty per unit of the model's predicted spread (an ensemble's
     std: ``spread_x + spread_y + orientation_weight * spread_theta``, meters), so
-    plans prefer pushes the model is sure of; 0 ignores it (a model without
-    members has no spread).
+    plans prefer pushes the model is sure of; 0 ignores it. It needs the Kayser
+    planner (the stock planners score no candidates: refused) and an ensemble or
+    residual model with two or more networks (one network has no spread, so it
+    changes nothing there).
     """
 
     k: int = 32
@@ -516,6 +518,9 @@ class Planner:
             raise
         except TypeError as exc:
             raise InvalidArgumentType(f"bad planner option: {exc}") from None
+        if self.options.risk > 0 and planner != "kayser":
+            raise InvalidArgument(f"risk weighs the Kayser planner's candidate scores; OMPL's {planner.upper()} "
+                                  "scores no candidates (use planner 'kayser')")
         # the query's poses are judged against the real obstacles, the plan against the grown ones
         self.exact_checker = CollisionChecker(self.scene, self.spec, self.options.pusher_radius,
                                               self.options.clearance)
