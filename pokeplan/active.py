@@ -69,18 +69,16 @@ The rules the dataset records (:data:`pokeplan.dataset.RULES`): "random" and
 from __future__ import annotations
 
 import json
-import os
 import threading
 import time
 from dataclasses import dataclass, replace
-from pathlib import Path
 
 import numpy as np
 
 from . import validate
 from .errors import InvalidArgument, InvalidArgumentType, PokeplanError
 from .explore import ExploreConfig, sample_push
-from .model import MIN_SAMPLES, ModelConfig, is_model
+from .model import MIN_SAMPLES, ModelConfig, is_model, names_a_file
 
 __all__ = ["ActiveOptions", "ActiveModel", "ActiveChooser", "resolve_model", "disagreement", "local_penalty",
            "ACTIVE_KINDS", "MAX_CANDIDATES", "MIN_SCALE_SAMPLES"]
@@ -161,7 +159,7 @@ def resolve_model(options: ActiveOptions, spec) -> ActiveModel:
     schedule = {"max_epochs": options.max_epochs, "patience": options.patience}
     if isinstance(options.model, str) and options.model in ACTIVE_KINDS:
         return ActiveModel(None, options.model, options.members, ModelConfig(**schedule), options.model)
-    if isinstance(options.model, str) and not _looks_like_a_file(options.model) \
+    if isinstance(options.model, str) and not names_a_file(options.model) \
             and not (default_models_dir() / f"{options.model}.safetensors").is_file():
         names = sorted(f.stem for f in default_models_dir().glob("*.safetensors"))
         raise InvalidArgument(f"active must be {' or '.join(ACTIVE_KINDS)} (a kind to fit), a model file or a "
@@ -177,15 +175,6 @@ def resolve_model(options: ActiveOptions, spec) -> ActiveModel:
         other = f"{spec.name!r}" if spec.name != model.object_name else f"this spec of {spec.name!r}"
         raise InvalidArgument(f"active model {name} was trained for {model.object_name!r}, not for {other}")
     return ActiveModel(model, model.kind, k, replace(model.config, **schedule), str(name))
-
-
-def _looks_like_a_file(text: str) -> bool:
-    """What :func:`pokeplan.model.load_model` reads as a path rather than a shipped name."""
-    try:
-        exists = Path(text).exists()
-    except (OSError, ValueError):
-        exists = False
-    return text.endswith(".safetensors") or exists or os.sep in text
 
 
 def disagreement(spread, scale) -> np.ndarray:

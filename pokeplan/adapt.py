@@ -47,6 +47,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import se2
 from .errors import InvalidArgument, InvalidArgumentType
 from .physics import PARAM_NAMES as PARAMS  # (ls_scale, pusher_friction, com_x, com_y)
 from .validate import integer, number
@@ -159,7 +160,7 @@ class OnlineAdapter:
         models = {"none": self.initial, **{n: a.model for n, a in self._candidates.items()}}
         for name, m in models.items():
             e = m.predict(f[None])[0] - y
-            self._scores[name] += math.hypot(e[0], e[1]) + eta * abs((e[2] + math.pi) % (2 * math.pi) - math.pi)
+            self._scores[name] += math.hypot(e[0], e[1]) + eta * abs(float(se2.wrap_angle(e[2])))
         for a in self._candidates.values():
             a.update(f, y)
         best = min(self._scores, key=lambda n: (self._scores[n], n != "none"))
@@ -181,7 +182,7 @@ class OnlineAdapter:
         theta, model = self._theta, self._theta_model
         for _ in range(GAUSS_NEWTON_STEPS):  # Gauss-Newton from the last estimate, relinearised each step
             e = rest + model.predict(F) - Y
-            e[:, 2] = (e[:, 2] + math.pi) % (2 * math.pi) - math.pi
+            e[:, 2] = se2.wrap_angle(e[:, 2])
             J = _jacobian(model, F)  # (n, 3, 4)
             a = np.einsum("nkp,k,nkq->pq", J, w, J) + p_inv
             g = np.einsum("nkp,k,nk->p", J, w, e) + p_inv @ (theta - theta0)
@@ -206,7 +207,7 @@ class OnlineAdapter:
     def _last_layer(self, F, Y):
         base = self.initial
         err = Y - base.predict(F)
-        err[:, 2] = (err[:, 2] + math.pi) % (2 * math.pi) - math.pi
+        err[:, 2] = se2.wrap_angle(err[:, 2])
         s_t, s_a = self.options.correction_scale
         n_t, n_a = self.options.noise
         scale = np.array([s_t, s_t, s_a])

@@ -356,8 +356,7 @@ def read_rows(path, keys: dict | None = None) -> list[dict]:
     """The rows of a ``rows.jsonl`` that :func:`run_bench` wrote (or, with ``keys``, rows with those
     fields and types). Lines that are not such a row (a line cut by an interrupted run, a foreign or
     damaged line) are skipped: their trials run again."""
-    if Path(path).is_symlink() or not Path(path).is_file():
-        raise PokeplanError(f"{path} is not a regular file (a link or a pipe?); give a fresh --out folder")
+    check_rows_path(path)
     try:
         raw = Path(path).read_bytes()
     except OSError as exc:
@@ -368,11 +367,8 @@ def read_rows(path, keys: dict | None = None) -> list[dict]:
             r = json.loads(line.decode("utf-8"))
         except (UnicodeDecodeError, ValueError, RecursionError):
             continue
-        if keys is not None:
-            if isinstance(r, dict) and all(isinstance(r.get(k), t) for k, t in keys.items()):
-                rows.append(r)
-        elif (isinstance(r, dict) and all(isinstance(r.get(k), t) for k, t in ROW_KEYS.items())
-                and r["tolerance"] in TOLERANCES):
+        if (isinstance(r, dict) and all(isinstance(r.get(k), t) for k, t in (keys or ROW_KEYS).items())
+                and (keys is not None or r["tolerance"] in TOLERANCES)):
             rows.append(r)
     return rows
 

@@ -23,12 +23,13 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InvalidArgumentType
-from .model import FORMAT_VERSION, ForwardModel, ModelConfig, ModelError, _checked_features, write_model_file
+from .model import FORMAT_VERSION, ForwardModel, ModelConfig, ModelError, ModelFacts, write_model_file
+from .validate import push_features
 
 __all__ = ["CompositeModel", "fit_model"]
 
 
-class CompositeModel:
+class CompositeModel(ModelFacts):
     """``prior.predict(f) + mean_k member_k.predict(f)``; immutable after construction.
 
     Args:
@@ -63,14 +64,6 @@ class CompositeModel:
     def eta(self) -> float:
         return self.members[0].config.eta if self.members else float(self.meta.get("eta", 0.5))
 
-    @property
-    def object_spec(self) -> dict:
-        return self.meta.get("object", {})
-
-    @property
-    def object_name(self) -> str:
-        return self.object_spec.get("name", "?")
-
     def describe(self) -> str:
         """A short description: ``residual: physics + 5 x 1x100 relu``."""
         parts = ["physics"] if self.prior is not None else []
@@ -82,7 +75,7 @@ class CompositeModel:
 
     def predict(self, features) -> np.ndarray:
         """Features (N, 5) -> displacements (N, 3): the prior plus the members' mean."""
-        f = _checked_features(features)
+        f = push_features(features)
         out = self.prior.predict(f) if self.prior is not None else np.zeros((len(f), 3))
         if self._k == 1:
             out = out + self.members[0].predict(f)
@@ -93,7 +86,7 @@ class CompositeModel:
     def predict_with_uncertainty(self, features) -> tuple[np.ndarray, np.ndarray]:
         """(mean (N, 3), spread (N, 3)): the spread is the members' standard deviation per
         component (m, m, rad; ddof 1), zero for fewer than two members."""
-        f = _checked_features(features)
+        f = push_features(features)
         base = self.prior.predict(f) if self.prior is not None else np.zeros((len(f), 3))
         if self._k < 2:
             mean = base + (self.members[0].predict(f) if self._k else 0.0)

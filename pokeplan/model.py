@@ -152,7 +152,21 @@ class ModelConfig:
 
 
 # --- the model -------------------------------------------------------------------------------
-class ForwardModel:
+class ModelFacts:
+    """What every kind of model says of itself from its metadata ``meta``: the object it learned."""
+
+    meta: dict
+
+    @property
+    def object_spec(self) -> dict:
+        return self.meta.get("object", {})
+
+    @property
+    def object_name(self) -> str:
+        return self.object_spec.get("name", "?")
+
+
+class ForwardModel(ModelFacts):
     """A trained forward model; immutable after construction.
 
     Attributes:
@@ -211,14 +225,6 @@ class ForwardModel:
                 for w, b in layers]
 
     @property
-    def object_spec(self) -> dict:
-        return self.meta.get("object", {})
-
-    @property
-    def object_name(self) -> str:
-        return self.object_spec.get("name", "?")
-
-    @property
     def eta(self) -> float:
         return self.config.eta
 
@@ -230,7 +236,7 @@ class ForwardModel:
         would turn into a NaN pose downstream. Written for small batches:
         in-place float32 operations, no temporaries beyond one array per layer.
         """
-        f = _checked_features(features)
+        f = push_features(features)
         h = np.empty((len(f), 6), dtype=np.float32)
         h[:, :2] = f[:, :2]
         np.cos(f[:, 2], out=h[:, 2], casting="same_kind")
@@ -253,7 +259,7 @@ class ForwardModel:
     def hidden_features(self, features) -> np.ndarray:
         """The last hidden layer's activations (N, width) for features (N, 5); the output is
         ``hidden_features(f) @ W + b`` with ``W, b = last_layer`` (meters and radians)."""
-        f = _checked_features(features)
+        f = push_features(features)
         h = encode_features(f).astype(np.float32)
         for w, b in self._hidden:
             h = self._act(h @ w + b)
@@ -279,7 +285,7 @@ class ForwardModel:
         import torch
 
         net = self.torch_module(device)
-        x = torch.as_tensor(encode_features(_checked_features(features)), dtype=torch.float32, device=device)
+        x = torch.as_tensor(encode_features(push_features(features)), dtype=torch.float32, device=device)
         with torch.inference_mode():
             return net(x).double().cpu().numpy()
 
@@ -447,7 +453,6 @@ def check_same_object(model: "ForwardModel", spec, force: bool = False, what: st
                      "(--force evaluates anyway)")
 
 
-_checked_features = push_features  # the shared check of pokeplan.validate
 
 
 def _flush_subnormals(a: np.ndarray) -> np.ndarray:
@@ -490,6 +495,16 @@ def default_models_dir() -> Path:
     return here.parent / "models"
 
 
+def names_a_file(text: str) -> bool:
+    """True when :func:`load_model` reads ``text`` as a model file path rather than a shipped name
+    (it ends in .safetensors, names an existing path, or holds a path separator)."""
+    try:
+        exists = Path(text).exists()
+    except (OSError, ValueError):
+        exists = False
+    return text.endswith(".safetensors") or exists or os.sep in text
+
+
 def is_model(obj) -> bool:
     """True for a forward model of any kind (a network or a :class:`pokeplan.composite.CompositeModel`)."""
     from .composite import CompositeModel
@@ -506,11 +521,7 @@ def load_model(name_or_path):
         raise InvalidArgumentType(f"a model must be a ForwardModel, a shipped name or a .safetensors path, got "
                                   f"{type(name_or_path).__name__} {name_or_path!r:.40}")
     p = Path(str(name_or_path))
-    try:
-        exists = p.exists()
-    except OSError:
-        exists = False
-    if p.suffix == ".safetensors" or exists or os.sep in str(name_or_path):
+    if names_a_file(str(name_or_path)):
         return read_model_file(p)
     shipped = default_models_dir() / f"{name_or_path}.safetensors"
     if not shipped.is_file():

@@ -207,7 +207,6 @@ def _check_com(contour: Contour, com) -> np.ndarray:
     return c
 
 
-_checked_features = push_features  # the shared check of pokeplan.validate
 
 
 # --- the model -------------------------------------------------------------------------
@@ -312,7 +311,7 @@ class QuasiStaticModel:
         (m, m, rad; the angle wrapped to [-pi, pi)). InvalidArgument for another shape or a
         NaN / infinite value. A negative d_p moves the pusher back along -u (away: no motion).
         """
-        f = _checked_features(features)
+        f = push_features(features)
         n = len(f)
         if n <= _SCALAR_MAX:
             return np.array([self._predict_one(*row) for row in f.tolist()]).reshape(n, 3)
@@ -531,7 +530,7 @@ def fit_physics(contour, features, targets, *, init=None, fit=("ls_scale", "push
         contour = contour.contour
     if not isinstance(contour, Contour):
         raise InvalidArgumentType(f"contour must be a Contour or ObjectSpec, got {type(contour).__name__}")
-    f = _checked_features(features)
+    f = push_features(features)
     try:
         y = np.asarray(targets, dtype=float)
     except (TypeError, ValueError):

@@ -30,7 +30,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from . import validate
-from .errors import InvalidArgument
+from .errors import InvalidArgument, InvalidArgumentType
 from .objects import Contour, ObjectSpec, _centred
 
 __all__ = ["protocol_objects", "protocol_object", "ProtocolTrial", "protocol_trials", "summarise", "PAPER",
@@ -194,7 +194,7 @@ def run_protocol(trials, policy: str = "kayser", models_dir=None, max_pushes: in
         raise InvalidArgument("trials must be ProtocolTrials (from protocol_trials)")
     check_models_dir([policy], models_dir)
     if not isinstance(adapt, bool):
-        raise InvalidArgument(f"adapt must be True or False, got {adapt!r:.20}")
+        raise InvalidArgumentType(f"adapt must be True or False, got {adapt!r:.20}")
     jobs = [(t, policy, None if models_dir is None else str(models_dir), max_pushes, world, realism,
              None if pushnet is None else str(pushnet), adapt) for t in trials]
     if workers == 1:
