@@ -18,6 +18,7 @@ import click
 
 from .errors import ExplorationStopped, InvalidArgument, InvalidArgumentType, PokeplanError
 from . import validate
+from .search.problem import OPTIMIZERS as _OPTIMIZERS, PlannerOptions as _PlannerOptions
 
 
 def _one_line(text: str) -> str:
@@ -549,7 +550,15 @@ def _plan_table(plan) -> str:
 
     lines = [f"{plan.status}: {plan.num_pushes} pushes, tree of {plan.tree_size} nodes, "
              f"{plan.planning_time_s:.3f} s (planner {plan.planner}, seed {plan.seed})"
-             + (f", {plan.goal_distance:.3f} from the goal region" if plan.status != "exact" else ""),
+             + (f", {plan.goal_distance:.3f} from the goal region" if plan.status != "exact" else "")]
+    if plan.cost is not None:
+        c = plan.cost
+        first = (f"; first solution {plan.first_solution_pushes} pushes in {plan.first_solution_time_s:.3f} s"
+                 if plan.first_solution_pushes >= 0 else "")
+        lines.append(f"cost {c.total:.3f} = {c.pushes} pushes + {c.travel_weight:g}/m x {c.travel_m:.3f} m pusher "
+                     f"travel" + (f" + {c.clearance_weight:g} x {c.clearance:.3f} clearance"
+                                  if c.clearance_weight > 0 else "") + first)
+    lines += [
              f"{'#':>3s} {'x (m)':>8s} {'y (m)':>8s} {'θ (deg)':>8s}   {'contact (object, m)':>19s} "
              f"{'β (rad)':>8s} {'d (m)':>6s}   {'pre-push (world, m)':>19s}"]
     for i, pose in enumerate(plan.poses):
@@ -581,10 +590,19 @@ def _pushnet_scorer(path, model_name):
 @click.option("--scene", type=click.Path(), default=None, help="Scene TOML [default: empty 1.0 x 0.8 m table].")
 @click.option("--planner", "planner_name", default="kayser", show_default=True,
               help="kayser, or OMPL's rrt, kpiece, est (sst, pdst: not constructible in ompl 2.0.1).")
-@click.option("--time-limit", default=10.0, show_default=True, type=float, help="Seconds.")
+@click.option("--time-limit", default=None, type=float,
+              help="Seconds; with --optimize the optimiser's budget [default: 10, or 2 with --optimize].")
 @click.option("--max-iterations", default=None, type=int, help="Iteration budget (reproducible plans).")
 @click.option("--seed", default=0, show_default=True, type=int)
 @click.option("--k", "k", default=32, show_default=True, type=int, help="Candidate pushes per extension.")
+@click.option("--optimize", is_flag=True,
+              help="Keep improving the plan after the first solution until the time limit (Kayser planner).")
+@click.option("--optimizer", type=click.Choice(list(_OPTIMIZERS)), default=_PlannerOptions.optimizer, show_default=True,
+              help="With --optimize: how the plan is improved (see PlannerOptions).")
+@click.option("--optimize-iterations", default=None, type=int,
+              help="With --optimize: a budget of extension attempts (reproducible on any machine).")
+@click.option("--travel-weight", default=_PlannerOptions.travel_weight, show_default=True, type=float,
+              help="Cost per meter of pusher travel between pushes (a push costs 1).")
 @click.option("--position-tolerance", default=0.02, show_default=True, type=float, help="Goal region (m).")
 @click.option("--orientation-tolerance", default=0.1, show_default=True, type=float, help="Goal region (rad).")
 @click.option("--scorer", type=click.Choice(["model", "pushnet"]), default="model", show_default=True,
@@ -595,8 +613,9 @@ def _pushnet_scorer(path, model_name):
               help="Penalty per unit of an ensemble model's spread in the candidate score.")
 @click.option("--json", "as_json", is_flag=True, help="Print the plan as JSON.")
 @click.option("--plot", type=click.Path(dir_okay=False), default=None, help="Draw the plan and tree (PNG).")
-def plan(goal, start, model_name, scene, planner_name, time_limit, max_iterations, seed, k, position_tolerance,
-         orientation_tolerance, scorer, pushnet_path, risk, as_json, plot):
+def plan(goal, start, model_name, scene, planner_name, time_limit, max_iterations, seed, k, optimize, optimizer,
+         optimize_iterations, travel_weight, position_tolerance, orientation_tolerance, scorer, pushnet_path, risk,
+         as_json, plot):
     """Plan a collision-free sequence of pushes from --start to --goal."""
     from .planner import Planner
     from .scene import load_scene
@@ -613,9 +632,14 @@ def plan(goal, start, model_name, scene, planner_name, time_limit, max_iteration
     extra = {}
     if scorer == "pushnet":
         extra["scorer"] = _pushnet_scorer(pushnet_path, model_name)
+    if (optimize_iterations is not None or optimizer != _PlannerOptions.optimizer) and not optimize:
+        raise PokeplanError("--optimizer and --optimize-iterations need --optimize")
+    if time_limit is None:
+        time_limit = 2.0 if optimize else 10.0
     planner = Planner(model_name, sc, planner=planner_name, k=k, max_iterations=max_iterations,
                       position_tolerance=position_tolerance, orientation_tolerance=orientation_tolerance, risk=risk,
-                      **extra)
+                      optimize=optimize, optimizer=optimizer, optimize_iterations=optimize_iterations,
+                      travel_weight=travel_weight, **extra)
     result = planner.plan(start_pose, goal_pose, time_limit=time_limit, seed=seed)
     if plot:
         from .plots import plot_plan

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import se2
-from .errors import InvalidArgumentType
+from .errors import InvalidArgument, InvalidArgumentType
 from .adapt import AdaptOptions, OnlineAdapter
 from .objects import ObjectSpec, Push
 from .planner import GoalRegion, Plan, Planner, PlanningError
@@ -41,6 +41,7 @@ __all__ = ["ExecutionOptions", "Step", "RunRecord", "Executor", "ObjectLost", "S
 
 REASONS = ("goal_reached", "budget", "plan_failed", "object_lost")
 MAX_PUSHES = 10_000  # a push budget per run
+OPTIMIZE_PLANS = (None, "none", "first", "all")  # ExecutionOptions.optimize
 
 
 
@@ -59,6 +60,13 @@ class ExecutionOptions:
     scores, so that execution noise near the boundary still counts as success.
     adapt: update the model from the run's executed pushes (:mod:`pokeplan.adapt`);
     the planner gets its model back when the run ends. adapt_options: how.
+    optimize: which plans the Kayser planner's anytime optimiser improves
+    (:attr:`pokeplan.planner.PlannerOptions.optimize`): None follows the
+    planner's options for every plan; "first" optimises the first plan only
+    (replans stay fast first solutions); "all" every plan; "none" no plan.
+    optimize_time_limit: seconds an optimised plan may take (at most
+    ``plan_time_limit``). Every replan passes the last executed push to the
+    planner, so its first push prefers a contact near it.
     """
 
     position_threshold: float = 0.01
@@ -68,8 +76,14 @@ class ExecutionOptions:
     success_tolerance: tuple[float, float] | None = None
     adapt: bool = False
     adapt_options: AdaptOptions | None = None
+    optimize: str | None = None
+    optimize_time_limit: float = 2.0
 
     def __post_init__(self):
+        if self.optimize not in OPTIMIZE_PLANS:
+            raise InvalidArgument(f"optimize must be None or one of {', '.join(OPTIMIZE_PLANS[1:])}, "
+                                  f"got {self.optimize!r:.30}")
+        number(self.optimize_time_limit, "optimize_time_limit", 0.0, 3600.0, low_open=True, unit="s")
         if not isinstance(self.adapt, bool):
             raise InvalidArgumentType(f"adapt must be True or False, got {self.adapt!r:.30}")
         if self.adapt_options is not None and not isinstance(self.adapt_options, AdaptOptions):
@@ -209,10 +223,15 @@ class Executor:
         def replan(at):
             """The next plan; after the first, None for a pose no plan can start from (the object was
             pushed off the workspace or into an obstacle; the reason goes to ``unplannable``)."""
+            optimize = {None: None, "none": False, "all": True, "first": not plans}[opt.optimize]
+            if optimize is None:
+                optimize = self.planner.options.optimize
+            limit = min(opt.plan_time_limit, opt.optimize_time_limit) if optimize else opt.plan_time_limit
             try:
-                p = self.planner.plan(at, goal, time_limit=opt.plan_time_limit,
+                p = self.planner.plan(at, goal, time_limit=limit,
                                       seed=(seed + len(plans)) % (validate.MAX_SEED + 1),
-                                      start_may_touch=bool(plans))  # after a push the object may rest on a wall
+                                      start_may_touch=bool(plans),  # after a push the object may rest on a wall
+                                      previous_push=steps[-1].push if steps else None, optimize=optimize)
             except PlanningError as exc:
                 if not plans:
                     raise  # the query itself cannot be posed

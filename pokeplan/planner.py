@@ -7,10 +7,11 @@ the forward model maps (state, control) to the next state:
 ``next = compose(pose, model.predict(features(control)))``.
 
 Planners:
-    kayser   the paper's RRT variant (:class:`KayserPlanner`, an ``ob.Planner``
-             subclass): goal-biased target, nearest node under an SE(2)
-             distance, k candidate pushes scored in one batched model call,
-             preferring contacts near the node's incoming contact.
+    kayser   the paper's RRT variant, with optional anytime optimisation; the
+             search itself is :mod:`pokeplan.search` (NumPy, no OMPL), and
+             :class:`KayserPlanner` is the thin ``ob.Planner`` wrapper that runs
+             it and hands OMPL the solution (``oc.PathControl``) and the tree
+             (``PlannerData``).
     rrt, kpiece, est
              OMPL's own control planners with a Python state propagator that
              calls the model once per control (SST and PDST have no Python
@@ -22,6 +23,7 @@ All OMPL-specific code lives in this module; :meth:`Planner.plan` returns a
 
 from __future__ import annotations
 
+import dataclasses
 import gc
 import math
 import time
@@ -29,28 +31,24 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import se2
-from .collision import CollisionChecker
 from . import validate
-from .errors import InvalidArgument, InvalidArgumentType, MissingDependency, PokeplanError
-from .model import ForwardModel, load_model
-from .objects import ObjectSpec, PushBounds
+from .collision import CollisionChecker
+from .errors import InvalidArgument, InvalidArgumentType, MissingDependency
+from .model import load_model
+from .objects import ObjectSpec
 from .scene import Scene, load_scene
-from .validate import integer, number
+from .search import GoalRegion, PlannerOptions, PlanningError, SearchProblem, plan_cost, solve
+from .search.cost import PlanCost
+from .search.problem import MAX_K
+from .validate import number
 
-__all__ = ["GoalRegion", "PlannerOptions", "Plan", "Planner", "PlanningError", "STOCK_PLANNERS", "PLANNERS"]
+__all__ = ["GoalRegion", "PlannerOptions", "Plan", "Planner", "PlanningError", "STOCK_PLANNERS", "PLANNERS",
+           "MAX_K"]
 
 STOCK_PLANNERS = ("rrt", "kpiece", "est")
 # OMPL 2.0.1's Python bindings declare these classes without a constructor
 UNAVAILABLE_PLANNERS = ("sst", "pdst")
 PLANNERS = ("kayser", *STOCK_PLANNERS)
-MAX_K = 4096  # candidate pushes per extension
-MAX_ITERATIONS = 100_000_000
-MAX_NODES = 10_000_000
-
-
-class PlanningError(PokeplanError):
-    """A planning query that cannot be posed (bad start, goal, options)."""
 
 
 def _ompl():
@@ -78,118 +76,10 @@ def _seed_ompl_once(ou, seed: int):
         _OMPL_SEEDED.append(int(seed))
 
 
-def _scores(ranked, k: int) -> np.ndarray:
-    """A scorer's answer as (k,) finite floats, or PlanningError saying what it returned."""
-    try:
-        s = np.asarray(ranked, dtype=float)
-    except (TypeError, ValueError):
-        raise PlanningError(f"the scorer's rank() returned {type(ranked).__name__}, not {k} numbers") from None
-    if s.shape != (k,) or not np.all(np.isfinite(s)):
-        raise PlanningError(f"the scorer's rank() must return {k} finite numbers (one per candidate), got shape "
-                            f"{s.shape}")
-    return s
-
-
-# --- goal ---------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class GoalRegion:
-    """Poses within ``position_tolerance`` (m) and ``orientation_tolerance`` (rad) of ``pose``."""
-
-    pose: tuple[float, float, float]
-    position_tolerance: float = 0.02
-    orientation_tolerance: float = 0.1
-
-    def __post_init__(self):
-        object.__setattr__(self, "pose", tuple(validate.pose(self.pose, "goal")))
-        number(self.position_tolerance, "position_tolerance", 0.0, 1.0, low_open=True, unit="m")
-        number(self.orientation_tolerance, "orientation_tolerance", 0.0, math.pi, low_open=True, unit="rad")
-
-    def errors(self, poses):
-        """Position (m) and orientation (rad) errors of poses (N, 3)."""
-        p = np.atleast_2d(poses)
-        g = np.asarray(self.pose, float)
-        return np.hypot(p[:, 0] - g[0], p[:, 1] - g[1]), np.abs(se2.angle_difference(p[:, 2], g[2]))
-
-    def contains(self, poses):
-        dp, da = self.errors(poses)
-        return (dp <= self.position_tolerance) & (da <= self.orientation_tolerance)
-
-    def distance(self, poses, orientation_weight: float):
-        """How far outside the region: excess position + weight * excess angle (0 inside)."""
-        dp, da = self.errors(poses)
-        return (np.maximum(dp - self.position_tolerance, 0.0)
-                + orientation_weight * np.maximum(da - self.orientation_tolerance, 0.0))
-
-
-# --- options and result ----------------------------------------------------------------------------
-@dataclass(frozen=True)
-class PlannerOptions:
-    """Planner settings (meters, radians).
-
-    k: candidate pushes scored per extension; of those whose predicted end pose
-    is valid, the ``max_push_checks`` best get the full push check (object
-    swept between the poses, pusher stroke). goal_bias: probability that the
-    target is the goal. orientation_weight: meters per radian in the SE(2)
-    distance used for nearest neighbours and scoring. contact_weight: score
-    penalty per meter of contact-point change along the perimeter (the paper
-    prefers short arm movements). max_iterations / max_nodes: budgets that
-    make a plan reproducible regardless of machine speed. obstacle_margin: plans
-    keep the object and the pusher this far (m) from every obstacle, so that a
-    push that lands a few millimetres off the prediction does not end on a wall
-    (start and goal are checked against the obstacles as they are). shortcut:
-    after the first solution, try greedy goal-directed branches from its nodes
-    (earliest first) and keep any that needs fewer pushes, repeatedly, within as
-    half the extension attempts the search took. scorer: an object with
-    ``rank(pose, target, controls (k, 3)) -> (k,)`` (lower is better) that ranks
-    the candidates instead of the model's predicted distance, e.g.
-    :class:`pokeplan.pushnet.policy.PushNetScorer`; the model still propagates.
-    risk: score penalty per unit of the model's predicted spread (an ensemble's
-    std: ``spread_x + spread_y + orientation_weight * spread_theta``, meters), so
-    plans prefer pushes the model is sure of; 0 ignores it. It needs the Kayser
-    planner (the stock planners score no candidates: refused) and an ensemble or
-    residual model with two or more networks (one network has no spread, so it
-    changes nothing there).
-    """
-
-    k: int = 32
-    max_push_checks: int = 8
-    goal_bias: float = 0.1
-    orientation_weight: float = 0.1
-    contact_weight: float = 0.05
-    position_tolerance: float = 0.02
-    orientation_tolerance: float = 0.1
-    max_iterations: int | None = None
-    max_nodes: int | None = None
-    bounds: PushBounds = field(default_factory=PushBounds)
-    pusher_radius: float = 0.01
-    clearance: float = 0.005
-    obstacle_margin: float = 0.005
-    shortcut: bool = True
-    risk: float = 0.0
-    scorer: object = field(default=None, compare=False, repr=False)
-
-    def __post_init__(self):
-        integer(self.k, "k", 1, MAX_K)
-        integer(self.max_push_checks, "max_push_checks", 1, 256)
-        number(self.goal_bias, "goal_bias", 0.0, 1.0)
-        number(self.orientation_weight, "orientation_weight", 0.0, 10.0, unit="m/rad")
-        number(self.contact_weight, "contact_weight", 0.0, 10.0)
-        number(self.position_tolerance, "position_tolerance", 0.0, 1.0, low_open=True, unit="m")
-        number(self.orientation_tolerance, "orientation_tolerance", 0.0, math.pi, low_open=True, unit="rad")
-        if self.max_iterations is not None:
-            integer(self.max_iterations, "max_iterations", 1, MAX_ITERATIONS)
-        if self.max_nodes is not None:
-            integer(self.max_nodes, "max_nodes", 1, MAX_NODES)
-        if not isinstance(self.bounds, PushBounds):
-            raise InvalidArgumentType(f"bounds must be a PushBounds, got {type(self.bounds).__name__}")
-        number(self.pusher_radius, "pusher_radius", 0.0, 0.1, low_open=True, unit="m")
-        number(self.clearance, "clearance", 0.0, 0.1, unit="m")
-        number(self.obstacle_margin, "obstacle_margin", 0.0, 0.1, unit="m")
-        number(self.risk, "risk", 0.0, 1000.0)
-        if not isinstance(self.shortcut, bool):
-            raise InvalidArgumentType(f"shortcut must be True or False, got {self.shortcut!r:.20}")
-        if self.scorer is not None and not callable(getattr(self.scorer, "rank", None)):
-            raise InvalidArgumentType("scorer must have a method rank(pose, target, controls) -> scores")
+def _set_pose(state, pose):
+    state.setX(float(pose[0]))
+    state.setY(float(pose[1]))
+    state.setYaw(float(pose[2]))
 
 
 @dataclass(frozen=True)
@@ -202,6 +92,10 @@ class Plan:
     (T, 3) and ``tree_parents`` (T,) describe the explored tree (parent -1
     for the root). ``status`` is "exact", "approximate" or "failed";
     ``goal_distance`` the final pose's distance outside the goal region.
+    ``cost``: the plan's cost terms (:class:`pokeplan.search.cost.PlanCost`).
+    ``first_solution_pushes`` / ``first_solution_time_s``: the Kayser search's
+    first solution, before shortening and optimising (-1 / NaN: none, or a
+    stock planner).
     """
 
     status: str
@@ -220,6 +114,9 @@ class Plan:
     goal_distance: float
     tree_states: np.ndarray = field(repr=False)
     tree_parents: np.ndarray = field(repr=False)
+    cost: PlanCost | None = None
+    first_solution_pushes: int = -1
+    first_solution_time_s: float = math.nan
 
     @property
     def num_pushes(self) -> int:
@@ -248,236 +145,83 @@ class Plan:
             "planner": self.planner, "start": self.start.tolist(), "goal": self.goal.tolist(),
             "poses": self.poses.tolist(), "pushes": pushes, "tree_size": self.tree_size,
             "goal_distance": self.goal_distance,
+            "cost": None if self.cost is None else self.cost.to_dict(),
+            "first_solution": {"pushes": self.first_solution_pushes,
+                               "time_s": None if math.isnan(self.first_solution_time_s)
+                               else self.first_solution_time_s},
         }
 
 
-# --- the planning problem ------------------------------------------------------------------------------
-class _Problem:
-    """The model, object, collision checker and goal of one query; NumPy only."""
 
-    def __init__(self, model: ForwardModel, spec: ObjectSpec, checker: CollisionChecker, start, goal: GoalRegion,
-                 options: PlannerOptions):
-        self.model, self.spec, self.checker, self.goal, self.options = model, spec, checker, goal, options
-        self.start = np.asarray(start, float)
-        self.perimeter = spec.contour.perimeter
-        self._spread_weights = np.array([1.0, 1.0, options.orientation_weight]) * options.risk
-        self.uses_risk = options.risk > 0 and len(getattr(model, "members", ())) > 1
-
-    def successors(self, pose, controls):
-        """Predicted next poses (N, 3) for controls (N, 3) applied at pose (3,)."""
-        disp = self.model.predict(self.spec.features(controls))
-        return se2.compose(pose, disp)
-
-    def successors_with_risk(self, pose, controls):
-        """Predicted next poses (N, 3) and the risk penalty (N,) of each control (see PlannerOptions.risk)."""
-        disp, spread = self.model.predict_with_uncertainty(self.spec.features(controls))
-        return se2.compose(pose, disp), spread @ self._spread_weights
-
-    def build_plan(self, poses, controls, status, elapsed, tree_states, tree_parents, seed, name) -> Plan:
-        poses = np.asarray(poses, float).reshape(-1, 3)
-        controls = np.asarray(controls, float).reshape(-1, 3)
-        k = len(controls)
-        cw = np.zeros((k, 2))
-        dw = np.zeros((k, 2))
-        pw = np.zeros((k, 2))
-        co = self.spec.features(controls)[:, :2] if k else np.zeros((0, 2))
-        for i in range(k):
-            st = self.spec.stroke(poses[i], controls[i:i + 1], self.options.pusher_radius, self.options.clearance)
-            cw[i], dw[i], pw[i] = st.contact[0], st.direction[0], st.prepush[0]
-        gd = float(self.goal.distance(poses[-1:], self.options.orientation_weight)[0])
-        return Plan(status, poses[0].copy(), np.asarray(self.goal.pose, float), poses, controls, co, cw, dw, pw,
-                    float(elapsed), int(len(tree_states)), int(seed), name, gd,
-                    np.asarray(tree_states, float), np.asarray(tree_parents, int))
+def _build_plan(problem: SearchProblem, poses, controls, status, elapsed, tree_states, tree_parents, seed, name,
+                first_pushes=-1, first_time=math.nan) -> Plan:
+    """A :class:`Plan` from its poses (K+1, 3) and pushes (K, 3), with strokes and cost terms."""
+    poses = np.asarray(poses, float).reshape(-1, 3)
+    controls = np.asarray(controls, float).reshape(-1, 3)
+    k = len(controls)
+    cw, dw, pw = np.zeros((k, 2)), np.zeros((k, 2)), np.zeros((k, 2))
+    co = problem.spec.features(controls)[:, :2] if k else np.zeros((0, 2))
+    for i in range(k):
+        st = problem.stroke(poses[i], controls[i:i + 1])
+        cw[i], dw[i], pw[i] = st.contact[0], st.direction[0], st.prepush[0]
+    gd = float(problem.goal.distance(poses[-1:], problem.options.orientation_weight)[0])
+    return Plan(status, poses[0].copy(), problem.goal_pose.copy(), poses, controls, co, cw, dw, pw,
+                float(elapsed), int(len(tree_states)), int(seed), name, gd,
+                np.asarray(tree_states, float), np.asarray(tree_parents, int),
+                plan_cost(problem, poses, controls), int(first_pushes), float(first_time))
 
 
 def _make_kayser_class(ob, oc):
     """The Kayser planner class (built lazily so ``import pokeplan`` does not load OMPL)."""
 
     class KayserPlanner(ob.Planner):
-        """Kayser et al.'s RRT variant with k model-scored candidate pushes per extension.
+        """OMPL's face of :func:`pokeplan.search.solve`: runs the search, adds its solution to the
+        problem definition as an ``oc.PathControl`` and exports its tree to ``PlannerData``."""
 
-        The tree lives in this planner's own arrays (states, parents, controls);
-        :meth:`getPlannerData` exports it, and the solution goes to the problem
-        definition as an ``oc.PathControl``.
-        """
-
-        def __init__(self, si, problem: _Problem, rng: np.random.Generator):
+        def __init__(self, si, problem: SearchProblem, rng: np.random.Generator, reach=None, pushes_to_go=None):
             super().__init__(si, "Kayser")
-            self.si = si
-            self.problem = problem
-            self.rng = rng
-            self.states = np.zeros((0, 3))
-            self.parents = np.zeros(0, dtype=int)
-            self.controls = np.zeros((0, 3))
-            self.n = 0
-            self.iterations = 0
-            self.ptc = None  # the running solve's termination condition
-
-        def clear(self):
-            super().clear()
-            self.n = 0
-
-        def _grow(self, cap):
-            if cap > len(self.states):
-                new = max(cap, 2 * len(self.states), 256)
-                self.states = np.resize(self.states, (new, 3))
-                self.parents = np.resize(self.parents, new)
-                self.controls = np.resize(self.controls, (new, 3))
-
-        def _add(self, pose, parent, control):
-            self._grow(self.n + 1)
-            self.states[self.n] = pose
-            self.parents[self.n] = parent
-            self.controls[self.n] = control
-            self.n += 1
-            return self.n - 1
-
-        def _extend(self, node: int, target) -> int:
-            """Grow the tree from ``node`` towards ``target``: k candidate pushes scored in one
-            batched call, the best valid one added. Returns the new node, or -1."""
-            pr = self.problem
-            o = pr.options
-            pose = self.states[node]
-            low, high = o.bounds.low, o.bounds.high
-            cand = low + (high - low) * self.rng.random((o.k, 3))
-            cand[:, 0] = np.minimum(cand[:, 0], np.nextafter(1.0, 0.0))
-            if pr.uses_risk:
-                nxt, penalty = pr.successors_with_risk(pose, cand)
-            else:
-                nxt, penalty = pr.successors(pose, cand), 0.0
-            if o.scorer is not None:
-                score = _scores(o.scorer.rank(pose, target, cand), o.k) + penalty
-            else:
-                score = se2.distance(nxt, target, o.orientation_weight) + penalty
-            s_in = self.controls[node, 0]
-            if o.contact_weight > 0 and not math.isnan(s_in):
-                ds = np.abs(cand[:, 0] - s_in)
-                score = score + o.contact_weight * np.minimum(ds, 1.0 - ds) * pr.perimeter
-            # cheap filter first (end poses), then full push checks for the best few
-            ok = pr.checker.poses_valid(nxt, stop=self.ptc)
-            if ok is None:  # the time limit passed during the check
-                return -1
-            order = [i for i in np.argsort(score, kind="stable") if ok[i]][:o.max_push_checks]
-            if not order:
-                return -1
-            st = pr.spec.stroke(pose, cand[order], o.pusher_radius, o.clearance)
-            root_touching = node == 0 and self.start_touching
-            for j, i in enumerate(order):
-                if j % 8 == 7 and self.ptc is not None and self.ptc():
-                    return -1
-                if root_touching:  # leave the contact: the end pose and the pusher's path must be free
-                    valid = pr.checker.sweep_valid(st.prepush[j], st.end[j])
-                else:
-                    valid = pr.checker.push_path_valid(pose, nxt[i], st.prepush[j], st.end[j])
-                if valid:
-                    return self._add(nxt[i], node, cand[i])
-            return -1
-
-        def _chain(self, node: int) -> list[int]:
-            out = []
-            while node >= 0:
-                out.append(node)
-                node = int(self.parents[node])
-            return out[::-1]
-
-        def _shortcut(self, found: int, ptc) -> int:
-            """Try to reach the goal greedily (every target the goal) from the solution's nodes,
-            earliest first; return the first branch that needs fewer pushes than the solution
-            (or ``found`` itself when none does)."""
-            pr = self.problem
-            goal = np.asarray(pr.goal.pose, float)
-            chain = self._chain(found)
-            for i, node in enumerate(chain[:-2]):
-                budget = len(chain) - 1 - i - 1  # pushes the branch may use to be shorter
-                cur = node
-                for _ in range(budget):
-                    if ptc() or self.shortcut_attempts <= 0:
-                        return found
-                    self.shortcut_attempts -= 1
-                    cur = self._extend(cur, goal)
-                    if cur < 0:
-                        break
-                    if pr.goal.contains(self.states[cur:cur + 1])[0]:
-                        return cur
-            return found
+            self.si, self.problem, self.rng = si, problem, rng
+            self.reach, self.pushes_to_go = reach, pushes_to_go
+            self.result = None
 
         def solve(self, ptc):
             pr = self.problem
-            o = pr.options
-            pdef = self.getProblemDefinition()
-            self.ptc = ptc
             # the start comes from the problem, not pdef.getStartState(): the bindings hand
             # that pointer to Python as owned, and freeing it twice crashes
-            self._add(pr.start, -1, [np.nan, 0.0, 0.0])
-            self.start_touching = not pr.checker.pose_valid(pr.start)
-            x0, x1, y0, y1 = pr.checker.scene.workspace
-            goal = np.asarray(pr.goal.pose, float)
-            w = o.orientation_weight
-            found = -1
-            if pr.goal.contains(self.states[:1])[0]:
-                found = 0
-            while found < 0 and not ptc():
-                if o.max_iterations is not None and self.iterations >= o.max_iterations:
-                    break
-                if o.max_nodes is not None and self.n >= o.max_nodes:
-                    break
-                self.iterations += 1
-                if self.rng.random() < o.goal_bias:
-                    target = goal
-                else:
-                    target = np.array([self.rng.uniform(x0, x1), self.rng.uniform(y0, y1),
-                                       self.rng.uniform(-math.pi, math.pi)])
-                tree = self.states[:self.n]
-                d = np.hypot(tree[:, 0] - target[0], tree[:, 1] - target[1]) \
-                    + w * np.abs(se2.angle_difference(tree[:, 2], target[2]))
-                idx = self._extend(int(np.argmin(d)), target)
-                if idx >= 0 and pr.goal.contains(self.states[idx:idx + 1])[0]:
-                    found = idx
-            # shortening costs at most half the search's extension attempts (at least 50)
-            self.shortcut_attempts = max(50, self.iterations // 2)
-            while found > 0 and o.shortcut:  # each round keeps a strictly shorter branch, or stops
-                shorter = self._shortcut(found, ptc)
-                if shorter == found:
-                    break
-                found = shorter
-            exact = found >= 0
-            if not exact:
-                found = int(np.argmin(pr.goal.distance(self.states[:self.n], w)))
-            self.solution = self._chain(found)
+            self.result = res = solve(pr, self.rng, ptc, self.reach, self.pushes_to_go)
+            tree = res.tree
             path = oc.PathControl(self.si)
-            for j, idx in enumerate(self.solution):
+            for j, idx in enumerate(res.solution):
                 st = self.si.allocState()
-                st.setX(float(self.states[idx, 0]))
-                st.setY(float(self.states[idx, 1]))
-                st.setYaw(float(self.states[idx, 2]))
+                _set_pose(st, tree.states[idx])
                 if j == 0:
                     path.append(st)
                 else:
                     c = self.si.allocControl()
                     for k in range(3):
-                        c[k] = float(self.controls[idx, k])
+                        c[k] = float(tree.controls[idx, k])
                     path.append(st, c, 1.0)
-            gd = float(pr.goal.distance(self.states[found:found + 1], w)[0])
+            last = res.solution[-1]
+            gd = float(pr.goal.distance(tree.states[last:last + 1], pr.options.orientation_weight)[0])
             self.path = path  # the problem definition points at it: keep it alive as long as the planner
-            pdef.addSolutionPath(path, not exact, gd, self.getName())
-            return ob.PlannerStatus(True, not exact)
+            self.getProblemDefinition().addSolutionPath(path, not res.exact, gd, self.getName())
+            return ob.PlannerStatus(True, not res.exact)
 
         def getPlannerData(self, data):
             """Fill ``data`` with the tree (call it directly on the planner: OMPL 2.0.1's
             SimpleSetup.getPlannerData aborts on a Python planner). The vertices are copied
             into ``data`` (decoupleFromPlanner), so it stays valid after the planner is gone."""
+            tree = self.result.tree
             states = []  # PlannerData keeps pointers: hold the states until it has copied them
             ids = []
-            for i in range(self.n):
+            for i in range(tree.n):
                 st = self.si.allocState()
-                st.setX(float(self.states[i, 0]))
-                st.setY(float(self.states[i, 1]))
-                st.setYaw(float(self.states[i, 2]))
+                _set_pose(st, tree.states[i])
                 states.append(st)
                 v = ob.PlannerDataVertex(st)
                 ids.append(data.addStartVertex(v) if i == 0 else data.addVertex(v))
-            for i in range(1, self.n):
-                data.addEdge(ids[int(self.parents[i])], ids[i])
+            for i in range(1, tree.n):
+                data.addEdge(ids[int(tree.parents[i])], ids[i])
             data.decoupleFromPlanner()
 
     return KayserPlanner
@@ -503,7 +247,8 @@ class Planner:
     def __init__(self, model, scene: Scene | None = None, planner: str = "kayser", **options):
         if planner in UNAVAILABLE_PLANNERS:
             raise PlanningError(f"OMPL's {planner.upper()} cannot be built from Python with the installed ompl "
-                                f"(its bindings define no constructor); choose one of {', '.join(PLANNERS)}")
+                                f"(its bindings define no constructor); choose one of {', '.join(PLANNERS)} "
+                                "(the Kayser planner's optimize option runs the search core's own SST)")
         if planner not in PLANNERS:
             raise PlanningError(f"unknown planner {planner!r}; choose one of {', '.join(PLANNERS)}")
         self.model = load_model(model)
@@ -518,15 +263,18 @@ class Planner:
             raise
         except TypeError as exc:
             raise InvalidArgumentType(f"bad planner option: {exc}") from None
-        if self.options.risk > 0 and planner != "kayser":
-            raise InvalidArgument(f"risk weighs the Kayser planner's candidate scores; OMPL's {planner.upper()} "
-                                  "scores no candidates (use planner 'kayser')")
+        if planner != "kayser":
+            for name, off in (("risk", 0.0), ("optimize", False)):
+                if getattr(self.options, name) != off:
+                    raise InvalidArgument(f"{name} needs the Kayser planner; OMPL's {planner.upper()} scores no "
+                                          "candidates (use planner 'kayser')")
         # the query's poses are judged against the real obstacles, the plan against the grown ones
         self.exact_checker = CollisionChecker(self.scene, self.spec, self.options.pusher_radius,
                                               self.options.clearance)
         self.checker = (CollisionChecker(self.scene.inflated(self.options.obstacle_margin), self.spec,
                                          self.options.pusher_radius, self.options.clearance)
                         if self.options.obstacle_margin > 0 and self.scene.obstacles else self.exact_checker)
+        self._bounds_cache: dict = {}
 
     def check_pose(self, pose, what: str):
         """Raise PlanningError if the object cannot be at ``pose``; ``what`` names it (start, goal)."""
@@ -535,12 +283,14 @@ class Planner:
         if why:
             raise PlanningError(f"the {what} pose ({pose[0]:+.3f}, {pose[1]:+.3f}, {pose[2]:+.3f}) is invalid: {why}")
 
-    def plan(self, start, goal, time_limit: float = 5.0, seed: int = 0, start_may_touch: bool = False) -> Plan:
+    def plan(self, start, goal, time_limit: float = 5.0, seed: int = 0, start_may_touch: bool = False,
+             previous_push=None, optimize: bool | None = None) -> Plan:
         """Plan from ``start`` to ``goal`` (poses (3,), world frame).
 
         The Kayser planner searches until its first exact solution, then (with
         ``shortcut``) shortens it with greedy goal-directed branches, within
-        half the search's extension attempts; everything stops at
+        half the search's extension attempts, and (with ``optimize``) improves
+        it until the time limit or ``optimize_iterations``; everything stops at
         ``time_limit`` seconds (``inf`` is allowed with an iteration or node
         budget) or at the options' iteration or node budget. Never raises for
         an unreachable goal: the result's status says "approximate" or "failed".
@@ -550,30 +300,48 @@ class Planner:
         ``start_may_touch``: the start may overlap an obstacle (an executed push
         left the object against a wall); the Kayser planner then accepts first
         pushes that end in a valid pose with a free pusher path.
+        ``previous_push``: the :class:`pokeplan.objects.Push` executed just
+        before (after a replan); the first push then prefers a contact near it,
+        and its pusher travel is costed. ``optimize``: True or False overrides
+        the options' ``optimize`` for this plan (None keeps it).
         """
-        budget = self.options.max_iterations is not None or self.options.max_nodes is not None
+        o = self.options
+        if optimize is not None and optimize != o.optimize:
+            if not isinstance(optimize, bool):
+                raise InvalidArgumentType(f"optimize must be True, False or None, got {optimize!r:.20}")
+            if optimize and self.planner_name != "kayser":
+                raise InvalidArgument(f"optimize needs the Kayser planner, not OMPL's {self.planner_name.upper()}")
+            o = dataclasses.replace(o, optimize=optimize)
+        budget = o.max_iterations is not None or o.max_nodes is not None
+        if o.optimize and o.optimize_iterations is None:
+            budget = False  # the time limit ends the optimiser
         time_limit = number(time_limit, "time_limit", 0.0, low_open=True, allow_inf=budget, unit="s")
         seed = validate.seed(seed)
         start = validate.pose(start, "start")
         goal = validate.pose(goal, "goal")
+        if previous_push is not None and not hasattr(previous_push, "end_world"):
+            raise InvalidArgumentType(f"previous_push must be a pokeplan.objects.Push, got "
+                                      f"{type(previous_push).__name__}")
         touching_allowed = start_may_touch and self.planner_name == "kayser"
         if not (touching_allowed and bool(self.exact_checker.in_workspace(start)[0])):
             self.check_pose(start, "start")
         self.check_pose(goal, "goal")
-        region = GoalRegion(tuple(goal), self.options.position_tolerance, self.options.orientation_tolerance)
-        problem = _Problem(self.model, self.spec, self.checker, start, region, self.options)
+        region = GoalRegion(tuple(goal), o.position_tolerance, o.orientation_tolerance)
+        problem = SearchProblem(self.model, self.spec, self.checker, start, region, o,
+                                previous_push=previous_push, start_may_touch=touching_allowed)
         ob, oc, ou = _ompl()
         t0 = time.perf_counter()
         level = ou.getLogLevel()
         ou.setLogLevel(ou.LogLevel.LOG_WARN)  # OMPL's Info lines are noise for a library user
         try:
-            return self._solve(ob, oc, ou, problem, start, time_limit, seed, t0)
+            return self._solve(ob, oc, ou, problem, time_limit, seed, t0)
         finally:
             ou.setLogLevel(level)
             gc.collect()  # release OMPL objects now, not at interpreter exit
 
-    def _solve(self, ob, oc, ou, problem, start, time_limit, seed, t0) -> Plan:
-        _seed_ompl_once(ou, seed)
+    # --- the steps of one query ------------------------------------------------------------------
+    def _space_information(self, ob, oc, problem: SearchProblem):
+        """OMPL's SE(2) state space, push control space and space information for the query."""
         space = ob.SE2StateSpace()
         x0, x1, y0, y1 = self.scene.workspace
         b = ob.RealVectorBounds(2)
@@ -596,7 +364,6 @@ class Planner:
             return math.isfinite(x) and checker.pose_valid((x, y, yaw))
 
         si.setStateValidityChecker(valid)
-        w = self.options.orientation_weight
 
         def propagate(state, control, duration, result):
             pose = np.array([state.getX(), state.getY(), state.getYaw()])
@@ -604,14 +371,18 @@ class Planner:
             nxt = problem.successors(pose, u[None])[0]
             if not checker.push_valid(pose, u, nxt):
                 nxt[0] = math.nan  # the validity checker rejects it
-            result.setX(float(nxt[0]))
-            result.setY(float(nxt[1]))
-            result.setYaw(float(nxt[2]))
+            _set_pose(result, nxt)
 
         si.setStatePropagator(propagate)
         si.setPropagationStepSize(1.0)
         si.setMinMaxControlDuration(1, 1)
         si.setup()
+        return space, cspace, si
+
+    @staticmethod
+    def _problem_definition(ob, si, problem: SearchProblem):
+        """OMPL's problem definition: the start state and the goal region as an ``ob.GoalRegion``."""
+        w = problem.options.orientation_weight
 
         class OmplGoal(ob.GoalRegion):
             def __init__(self, si_):
@@ -624,61 +395,94 @@ class Planner:
 
         pdef = ob.ProblemDefinition(si)
         s = si.allocState()
-        s.setX(float(start[0]))
-        s.setY(float(start[1]))
-        s.setYaw(float(start[2]))
+        _set_pose(s, problem.start)
         pdef.addStartState(s)
         goal = OmplGoal(si)
         pdef.setGoal(goal)
-        rng = np.random.default_rng(seed)
+        return pdef, s, goal
+
+    def _heuristics(self, problem: SearchProblem):
+        """The optimiser's reach of one push (translation m, rotation rad) and its lower bound on the
+        pushes to go (around the obstacles, by a distance field of the goal); None without optimize.
+        Both are cached: the reach per model, the field per goal."""
+        if not (self.planner_name == "kayser" and problem.options.optimize):
+            return None, None
+        from .bounds import DistanceField, PushReach, inscribed_radius
+        from .search.optimize import PushesToGo
+
+        key = ("reach", id(self.model))
+        if key not in self._bounds_cache:
+            r = PushReach.of_model(self.model, self.spec, self.options.bounds)
+            self._bounds_cache = {k: v for k, v in self._bounds_cache.items() if k[0] != "reach"}
+            self._bounds_cache[key] = (r.translation, r.rotation)
+        reach = self._bounds_cache[key]
+        field = None
+        if self.checker.scene.obstacles:
+            key = ("field", *np.round(problem.goal_pose[:2], 6))
+            if key not in self._bounds_cache:
+                self._bounds_cache = {k: v for k, v in self._bounds_cache.items() if k[0] != "field"}
+                self._bounds_cache[key] = DistanceField(self.checker.scene, problem.goal_pose[:2],
+                                                        inscribed_radius(self.spec.contour))
+            field = self._bounds_cache[key]
+        return reach, PushesToGo(problem.goal, *reach, distance=field)
+
+    def _run(self, ob, oc, si, pdef, problem: SearchProblem, time_limit: float, seed: int):
+        """Build the planner and run it until the time limit or its budget; returns the planner."""
+        deadline = time.perf_counter() + time_limit
         if self.planner_name == "kayser":
-            planner = _make_kayser_class(ob, oc)(si, problem, rng)
+            reach, pushes_to_go = self._heuristics(problem)
+            planner = _make_kayser_class(ob, oc)(si, problem, np.random.default_rng(seed), reach, pushes_to_go)
         else:
             planner = {"rrt": oc.RRT, "kpiece": oc.KPIECE1, "est": oc.EST}[self.planner_name](si)
         planner.setProblemDefinition(pdef)
         planner.setup()
-        iters = self.options.max_iterations
-        deadline = time.perf_counter() + time_limit
-
         if self.planner_name == "kayser":
             planner.solve(lambda: time.perf_counter() > deadline)
-        else:
-            count = [0]
+            return planner
+        iters = problem.options.max_iterations
+        count = [0]
 
-            def stop():
-                count[0] += 1
-                return time.perf_counter() > deadline or (iters is not None and count[0] > iters)
+        def stop():
+            count[0] += 1
+            return time.perf_counter() > deadline or (iters is not None and count[0] > iters)
 
-            ptc = ob.PlannerTerminationCondition(stop)
-            planner.solve(ptc)
-            del ptc
-        elapsed = time.perf_counter() - t0
+        ptc = ob.PlannerTerminationCondition(stop)
+        planner.solve(ptc)
+        del ptc
+        return planner
+
+    def _extract(self, ob, planner, si, pdef, problem: SearchProblem, elapsed: float, seed: int) -> Plan:
+        """The :class:`Plan`: the Kayser planner's arrays, or a stock planner's path and PlannerData."""
+        first_pushes, first_time = -1, math.nan
         if self.planner_name == "kayser":
-            states = planner.states[:planner.n].copy()
-            parents = planner.parents[:planner.n].copy()
-            idx = planner.solution
-            poses = states[idx]
-            controls = planner.controls[idx[1:]] if len(idx) > 1 else np.zeros((0, 3))
+            res = planner.result
+            states = res.tree.states[:res.tree.n].copy()
+            parents = res.tree.parents[:res.tree.n].copy()
+            poses = states[res.solution]
+            controls = res.tree.controls[res.solution[1:]] if len(res.solution) > 1 else np.zeros((0, 3))
+            first_pushes, first_time = res.first_pushes, res.first_time_s
         else:
             states, parents = self._stock_tree(ob, planner, si)
-            poses, controls = self._stock_path(pdef, start)
+            poses, controls = self._stock_path(pdef, problem.start)
         if pdef.hasExactSolution():
             label = "exact"
         elif len(poses) > 1:
             label = "approximate"
         else:
             label = "failed"
-        plan = problem.build_plan(poses, controls, label, elapsed, states, parents, seed, self.planner_name)
+        return _build_plan(problem, poses, controls, label, elapsed, states, parents, seed, self.planner_name,
+                           first_pushes, first_time)
+
+    def _solve(self, ob, oc, ou, problem, time_limit, seed, t0) -> Plan:
+        _seed_ompl_once(ou, seed)
+        space, cspace, si = self._space_information(ob, oc, problem)
+        pdef, s, goal = self._problem_definition(ob, si, problem)
+        planner = self._run(ob, oc, si, pdef, problem, time_limit, seed)
+        plan = self._extract(ob, planner, si, pdef, problem, time.perf_counter() - t0, seed)
         # free OMPL objects in dependency order. The problem definition points at the
         # Python-owned solution path of the Kayser planner: drop that link first.
         pdef.clearSolutionPaths()
-        del s
-        del pdef
-        del goal
-        del planner
-        del si
-        del cspace
-        del space
+        del s, pdef, goal, planner, si, cspace, space
         return plan
 
     @staticmethod

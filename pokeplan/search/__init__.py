@@ -1,0 +1,22 @@
+"""The push search core, apart from OMPL: NumPy classes that plan pushes with a forward model.
+
+Modules, in the order a search uses them:
+    problem    the query (GoalRegion, PlannerOptions) and SearchProblem (model, object, checks)
+    tree       the tree of poses, parents, pushes and costs; nearest-neighbour queries
+    extend     Extender: k model-scored candidate pushes per extension
+    cost       PlanCost: pushes + travel_weight * pusher travel (+ clearance)
+    rrt        the first solution (Kayser et al.'s RRT) and its greedy shortening
+    optimize   the anytime optimiser: model-based shortcuts and SST
+    solve      solve(): all of the above for one query
+
+:mod:`pokeplan.planner` wraps this core as an OMPL planner; nothing here imports OMPL.
+"""
+
+from .cost import PlanCost, plan_cost
+from .extend import Extender
+from .problem import MAX_K, OPTIMIZERS, GoalRegion, PlannerOptions, PlanningError, Scorer, SearchProblem
+from .solve import SearchResult, solve
+from .tree import Tree
+
+__all__ = ["PlanCost", "plan_cost", "Extender", "GoalRegion", "PlannerOptions", "PlanningError", "Scorer",
+           "SearchProblem", "SearchResult", "solve", "Tree", "MAX_K", "OPTIMIZERS"]

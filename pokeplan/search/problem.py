@@ -1,0 +1,257 @@
+"""The planning query: goal region, planner options, and the problem the search core solves.
+
+:class:`SearchProblem` ties a forward model, an object, a collision checker
+and a goal together and answers what the search asks (NumPy only, no OMPL):
+the predicted next poses of candidate pushes, whether a push is collision-free,
+and what a push costs. World frame, meters, radians; controls are pushes
+``(s, beta, d)`` in the object frame.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from .. import se2, validate
+from ..errors import InvalidArgument, InvalidArgumentType, PokeplanError
+from ..objects import ObjectSpec, PushBounds
+from ..validate import integer, number
+
+__all__ = ["GoalRegion", "PlannerOptions", "PlanningError", "Scorer", "SearchProblem", "MAX_K", "OPTIMIZERS"]
+
+MAX_K = 4096  # candidate pushes per extension
+MAX_ITERATIONS = 100_000_000
+MAX_NODES = 10_000_000
+OPTIMIZERS = ("shortcut", "sst", "both", "beam", "all")
+
+
+class PlanningError(PokeplanError):
+    """A planning query that cannot be posed (bad start, goal, options)."""
+
+
+@runtime_checkable
+class Scorer(Protocol):
+    """Ranks candidate pushes instead of the model's predicted distance to the target.
+
+    ``rank(pose (3,), target (3,), controls (k, 3)) -> (k,)`` finite scores, lower is
+    better (e.g. :class:`pokeplan.pushnet.policy.PushNetScorer`). A scorer may also
+    offer ``advance(pose, control)``, called after each executed push.
+    """
+
+    def rank(self, pose, target, controls) -> np.ndarray: ...
+
+
+def scores_of(scorer: Scorer, pose, target, controls) -> np.ndarray:
+    """A scorer's answer as (k,) finite floats, or PlanningError saying what it returned."""
+    k = len(controls)
+    ranked = scorer.rank(pose, target, controls)
+    try:
+        s = np.asarray(ranked, dtype=float)
+    except (TypeError, ValueError):
+        raise PlanningError(f"the scorer's rank() returned {type(ranked).__name__}, not {k} numbers") from None
+    if s.shape != (k,) or not np.all(np.isfinite(s)):
+        raise PlanningError(f"the scorer's rank() must return {k} finite numbers (one per candidate), got shape "
+                            f"{s.shape}")
+    return s
+
+
+# --- goal ---------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class GoalRegion:
+    """Poses within ``position_tolerance`` (m) and ``orientation_tolerance`` (rad) of ``pose``."""
+
+    pose: tuple[float, float, float]
+    position_tolerance: float = 0.02
+    orientation_tolerance: float = 0.1
+
+    def __post_init__(self):
+        object.__setattr__(self, "pose", tuple(validate.pose(self.pose, "goal")))
+        number(self.position_tolerance, "position_tolerance", 0.0, 1.0, low_open=True, unit="m")
+        number(self.orientation_tolerance, "orientation_tolerance", 0.0, math.pi, low_open=True, unit="rad")
+
+    def errors(self, poses):
+        """Position (m) and orientation (rad) errors of poses (N, 3)."""
+        p = np.atleast_2d(poses)
+        g = np.asarray(self.pose, float)
+        return np.hypot(p[:, 0] - g[0], p[:, 1] - g[1]), np.abs(se2.angle_difference(p[:, 2], g[2]))
+
+    def contains(self, poses):
+        dp, da = self.errors(poses)
+        return (dp <= self.position_tolerance) & (da <= self.orientation_tolerance)
+
+    def distance(self, poses, orientation_weight: float):
+        """How far outside the region: excess position + weight * excess angle (0 inside)."""
+        dp, da = self.errors(poses)
+        return (np.maximum(dp - self.position_tolerance, 0.0)
+                + orientation_weight * np.maximum(da - self.orientation_tolerance, 0.0))
+
+
+# --- options and result ----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class PlannerOptions:
+    """Planner settings (meters, radians).
+
+    k: candidate pushes scored per extension; of those whose predicted end pose
+    is valid, the ``max_push_checks`` best get the full push check (object
+    swept between the poses, pusher stroke). goal_bias: probability that the
+    target is the goal. orientation_weight: meters per radian in the SE(2)
+    distance used for nearest neighbours and scoring. contact_weight: score
+    penalty per meter of contact-point change along the perimeter (the paper
+    prefers short arm movements). max_iterations / max_nodes: budgets that
+    make a plan reproducible regardless of machine speed. obstacle_margin: plans
+    keep the object and the pusher this far (m) from every obstacle, so that a
+    push that lands a few millimetres off the prediction does not end on a wall
+    (start and goal are checked against the obstacles as they are). shortcut:
+    after the first solution, try greedy goal-directed branches from its nodes
+    (earliest first) and keep any that needs fewer pushes, repeatedly, within as
+    half the extension attempts the search took. scorer: an object with
+    ``rank(pose, target, controls (k, 3)) -> (k,)`` (lower is better) that ranks
+    the candidates instead of the model's predicted distance, e.g.
+    :class:`pokeplan.pushnet.policy.PushNetScorer`; the model still propagates.
+    risk: score penalty per unit of the model's predicted spread (an ensemble's
+    std: ``spread_x + spread_y + orientation_weight * spread_theta``, meters), so
+    plans prefer pushes the model is sure of; 0 ignores it. It needs the Kayser
+    planner (the stock planners score no candidates: refused) and an ensemble or
+    residual model with two or more networks (one network has no spread, so it
+    changes nothing there).
+
+    Optimising (the search core's :mod:`pokeplan.search.optimize`): with
+    ``optimize`` the planner keeps improving the plan after its first solution
+    until the time limit (or ``optimize_iterations`` extension attempts, which
+    makes the result independent of machine speed) and returns the cheapest
+    plan found. optimizer: "shortcut" (model-based shortcuts between
+    non-adjacent nodes of the best path), "sst" (Stable Sparse RRT: best-first
+    selection within ``selection_radius``, one node per witness ball of
+    ``witness_radius``, branch and bound on a lower bound of the pushes to go)
+    or "both" (SST, shortcutting every better solution it finds).
+
+    Costs (:class:`pokeplan.search.cost.PlanCost`): one per push, plus
+    ``travel_weight`` per meter the pusher travels between pushes (end of one
+    stroke to the pre-push point of the next), plus ``clearance_weight`` per
+    pose that touches an obstacle, falling linearly to 0 at
+    ``clearance_distance`` (m) of free space around the footprint.
+    """
+
+    k: int = 32
+    max_push_checks: int = 8
+    goal_bias: float = 0.1
+    orientation_weight: float = 0.1
+    contact_weight: float = 0.05
+    position_tolerance: float = 0.02
+    orientation_tolerance: float = 0.1
+    max_iterations: int | None = None
+    max_nodes: int | None = None
+    bounds: PushBounds = field(default_factory=PushBounds)
+    pusher_radius: float = 0.01
+    clearance: float = 0.005
+    obstacle_margin: float = 0.005
+    shortcut: bool = True
+    risk: float = 0.0
+    optimize: bool = False
+    optimizer: str = "both"
+    optimize_iterations: int | None = None
+    travel_weight: float = 0.2
+    clearance_weight: float = 0.0
+    clearance_distance: float = 0.03
+    selection_radius: float = 0.03
+    witness_radius: float = 0.01
+    scorer: object = field(default=None, compare=False, repr=False)
+
+    def __post_init__(self):
+        integer(self.k, "k", 1, MAX_K)
+        integer(self.max_push_checks, "max_push_checks", 1, 256)
+        number(self.goal_bias, "goal_bias", 0.0, 1.0)
+        number(self.orientation_weight, "orientation_weight", 0.0, 10.0, unit="m/rad")
+        number(self.contact_weight, "contact_weight", 0.0, 10.0)
+        number(self.position_tolerance, "position_tolerance", 0.0, 1.0, low_open=True, unit="m")
+        number(self.orientation_tolerance, "orientation_tolerance", 0.0, math.pi, low_open=True, unit="rad")
+        if self.max_iterations is not None:
+            integer(self.max_iterations, "max_iterations", 1, MAX_ITERATIONS)
+        if self.max_nodes is not None:
+            integer(self.max_nodes, "max_nodes", 1, MAX_NODES)
+        if not isinstance(self.bounds, PushBounds):
+            raise InvalidArgumentType(f"bounds must be a PushBounds, got {type(self.bounds).__name__}")
+        number(self.pusher_radius, "pusher_radius", 0.0, 0.1, low_open=True, unit="m")
+        number(self.clearance, "clearance", 0.0, 0.1, unit="m")
+        number(self.obstacle_margin, "obstacle_margin", 0.0, 0.1, unit="m")
+        number(self.risk, "risk", 0.0, 1000.0)
+        if self.optimize_iterations is not None:
+            integer(self.optimize_iterations, "optimize_iterations", 1, MAX_ITERATIONS)
+        number(self.travel_weight, "travel_weight", 0.0, 1000.0, unit="pushes/m")
+        number(self.clearance_weight, "clearance_weight", 0.0, 1000.0, unit="pushes")
+        number(self.clearance_distance, "clearance_distance", 0.0, 1.0, low_open=True, unit="m")
+        number(self.selection_radius, "selection_radius", 0.0, 1.0, low_open=True, unit="m")
+        number(self.witness_radius, "witness_radius", 0.0, 1.0, low_open=True, unit="m")
+        if self.optimizer not in OPTIMIZERS:
+            raise InvalidArgument(f"optimizer must be one of {', '.join(OPTIMIZERS)}, got {self.optimizer!r:.40}")
+        for name in ("shortcut", "optimize"):
+            if not isinstance(getattr(self, name), bool):
+                raise InvalidArgumentType(f"{name} must be True or False, got {getattr(self, name)!r:.20}")
+        if not isinstance(self.shortcut, bool):
+            raise InvalidArgumentType(f"shortcut must be True or False, got {self.shortcut!r:.20}")
+        if self.scorer is not None and not isinstance(self.scorer, Scorer):
+            raise InvalidArgumentType("scorer must have a method rank(pose, target, controls) -> scores")
+
+
+
+
+class SearchProblem:
+    """One query for the search core: model, object, collision checker, start and goal.
+
+    ``previous_push`` (a :class:`pokeplan.objects.Push`, optional) is the push executed
+    just before this plan (after a replan): the root inherits its contact, so the
+    first push prefers a contact near it, and the pusher's travel from its stroke end
+    to the first pre-push point is costed like any other.
+    """
+
+    def __init__(self, model, spec: ObjectSpec, checker, start, goal: GoalRegion, options: PlannerOptions,
+                 previous_push=None, start_may_touch: bool = False):
+        self.model, self.spec, self.checker, self.goal, self.options = model, spec, checker, goal, options
+        self.start = np.asarray(start, float)
+        self.goal_pose = np.asarray(goal.pose, float)
+        self.perimeter = spec.contour.perimeter
+        self._spread_weights = np.array([1.0, 1.0, options.orientation_weight]) * options.risk
+        self.uses_risk = options.risk > 0 and len(getattr(model, "members", ())) > 1
+        self.start_touching = start_may_touch and not checker.pose_valid(self.start)
+        if previous_push is None:
+            self.incoming_control = np.array([np.nan, 0.0, 0.0])
+            self.incoming_end = np.array([np.nan, np.nan])
+        else:
+            self.incoming_control = np.asarray(previous_push.control, float).reshape(3).copy()
+            self.incoming_end = np.asarray(previous_push.end_world, float).reshape(2).copy()
+
+    def successors(self, pose, controls):
+        """Predicted next poses (N, 3) for controls (N, 3) applied at pose (3,)."""
+        disp = self.model.predict(self.spec.features(controls))
+        return se2.compose(pose, disp)
+
+    def successors_with_risk(self, pose, controls):
+        """Predicted next poses (N, 3) and the risk penalty (N,) of each control (see PlannerOptions.risk);
+        the penalty is 0 for a model without spread or with ``risk`` 0."""
+        if not self.uses_risk:
+            return self.successors(pose, controls), np.zeros(len(controls))
+        disp, spread = self.model.predict_with_uncertainty(self.spec.features(controls))
+        return se2.compose(pose, disp), spread @ self._spread_weights
+
+    def stroke(self, pose, controls):
+        """World-frame strokes of controls (N, 3) at pose (3,) with the planner's pusher."""
+        return self.spec.stroke(pose, controls, self.options.pusher_radius, self.options.clearance)
+
+    def push_free(self, pose, next_pose, prepush, end, leaving_contact: bool = False) -> bool:
+        """True if the push from ``pose`` to ``next_pose`` (pusher from ``prepush`` to ``end``, world)
+        is collision-free; the caller has checked ``next_pose`` itself. ``leaving_contact``: the object
+        starts against an obstacle (an executed push left it there); then only the pusher's path and
+        the end pose must be free."""
+        if leaving_contact:
+            return self.checker.sweep_valid(prepush, end)
+        return self.checker.push_path_valid(pose, next_pose, prepush, end)
+
+    def contact_change(self, s_in: float, s) -> np.ndarray:
+        """Perimeter distance (m) from contact parameter ``s_in`` to each of ``s`` (0 when s_in is NaN)."""
+        if math.isnan(s_in):
+            return np.zeros(np.shape(s))
+        ds = np.abs(np.asarray(s) - s_in)
+        return np.minimum(ds, 1.0 - ds) * self.perimeter
