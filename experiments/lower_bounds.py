@@ -2,13 +2,16 @@
 
 Usage:
     python experiments/lower_bounds.py [--free 40] [--per-scene 5] [--model box_uniform]
-        [--json results/lower_bounds.json]
+        [--query-seed 0] [--json results/lower_bounds.json]
 
 The queries are bench_plan.py's (the same seeds): ``--free`` goals on the empty table and
-``--per-scene`` planner seeds in each obstacle scene. For each one the bound is the larger of
-(geodesic path of the object's inscribed disc - position tolerance) / reach and
-(turn - orientation tolerance) / turn reach, with the model's one-push reach, the planner's
-default tolerances and its obstacle margin. Prints a table per scene; bench_plan rows can be
+``--per-scene`` planner seeds in each obstacle scene. For each one the bound is the fewest
+pushes K whose mean demand ((geodesic path of the object's inscribed disc - position
+tolerance) / K, (turn - orientation tolerance) / K) lies within the convex hull of what one
+push achieves under the model (at least the two ceilings path / reach and turn / turn reach),
+with the planner's default tolerances and its obstacle margin. The JSON also records how
+stable the model's refined one-push maxima are across sample counts and seeds, the evidence
+for PushReach's 1 % margin. Prints a table per scene; bench_plan rows can be
 matched to these with :func:`bound_key` to report pushes / lower bound.
 """
 
@@ -57,6 +60,27 @@ def query_bounds(qs, model="box_uniform") -> list[dict]:
     return rows
 
 
+def reach_stability(models=("box_uniform", "box_biased", "triangle", "hexagon")) -> dict:
+    """The refined one-push maxima (margin 1) of each shipped model for several sample counts and
+    seeds: how far a sampled maximum moves, the evidence for PushReach's margin."""
+    from pokeplan.bounds import PushReach
+    from pokeplan.model import load_model
+    from pokeplan.objects import ObjectSpec, PushBounds
+
+    out = {}
+    for name in models:
+        m = load_model(name)
+        spec = ObjectSpec.from_dict(m.object_spec)
+        runs = [PushReach.of_model(m, spec, PushBounds(), samples=n, seed=seed, margin=1.0)
+                for n, seed in ((2000, 0), (20000, 0), (20000, 1), (200000, 2))]
+        t = [r.translation for r in runs]
+        w = [r.rotation for r in runs]
+        out[name] = {"samples_and_seeds": [[2000, 0], [20000, 0], [20000, 1], [200000, 2]],
+                     "translation_m": t, "rotation_rad": w,
+                     "relative_spread": max((max(t) - min(t)) / max(t), (max(w) - min(w)) / max(w))}
+    return out
+
+
 def summarise(rows) -> dict:
     out = {}
     for scene in dict.fromkeys(r["scene"] for r in rows):
@@ -68,6 +92,8 @@ def summarise(rows) -> dict:
                       "median_path_length_m": float(np.median(paths)),
                       "median_translation_pushes": float(np.median([r["translation_pushes"] for r in rs])),
                       "median_rotation_pushes": float(np.median([r["rotation_pushes"] for r in rs])),
+                      "queries_where_the_joint_bound_is_higher": int(sum(
+                          r["joint_pushes"] > max(r["translation_pushes"], r["rotation_pushes"]) for r in rs)),
                       "euclidean_fallbacks": sum(r["path_metric"] == "euclidean" for r in rs),
                       "unreachable": int(np.sum(~np.isfinite(bounds)))}
     return {k: {kk: _json_number(vv) for kk, vv in v.items()} for k, v in out.items()}
@@ -78,11 +104,12 @@ def main():
     ap.add_argument("--free", type=int, default=40)
     ap.add_argument("--per-scene", type=int, default=5)
     ap.add_argument("--model", default="box_uniform")
+    ap.add_argument("--query-seed", type=int, default=0, help="bench_plan's query seed")
     ap.add_argument("--json", default=str(RESULTS / "lower_bounds.json"), help="write rows and summary here")
     args = ap.parse_args()
     from bench_plan import queries  # here, not at the top: bench_plan imports this module
 
-    qs = queries(args.free, args.per_scene)
+    qs = queries(args.free, args.per_scene, args.query_seed)
     rows = query_bounds(qs, args.model)
     summary = summarise(rows)
     r0 = rows[0]
@@ -100,7 +127,7 @@ def main():
 
         o = PlannerOptions()
         rows = [{k: _json_number(v) for k, v in r.items()} for r in rows]  # JSON has no inf: None
-        save(args.json, {"rows": rows, "summary": summary,
+        save(args.json, {"rows": rows, "summary": summary, "reach_stability": reach_stability(),
                          "settings": {"model": args.model, "reach_translation_m": r0["reach_translation_m"],
                                       "reach_rotation_rad": r0["reach_rotation_rad"],
                                       "position_tolerance_m": o.position_tolerance,

@@ -34,7 +34,10 @@ from .scene import Scene, load_scene
 __all__ = ["simulate_run", "simulated_object", "policy_name", "Trial", "make_trials", "run_trial", "run_bench",
            "tables", "TOLERANCES", "SCENE_QUERIES", "DEFAULT_OBJECTS", "POLICIES", "TASKS"]
 
-POLICIES = ("kayser", "grp", "pushnet", "kayser_pushnet")
+POLICIES = ("kayser", "grp", "pushnet", "kayser_pushnet", "kayser_opt", "kayser_opt_all")
+PLANNING_POLICIES = ("kayser", "kayser_pushnet", "kayser_opt", "kayser_opt_all")
+# the Kayser policies whose plans the anytime optimiser improves: ExecutionOptions.optimize
+OPTIMIZING = {"kayser_opt": "first", "kayser_opt_all": "all"}
 TOLERANCES = {"pushnet": (0.05, math.radians(10)), "tight": (0.01, math.radians(5))}
 SCENE_QUERIES = {
     "wall_gap": ((-0.25, 0.0, 0.0), (0.25, 0.0, 0.0)),
@@ -123,7 +126,9 @@ def simulate_run(goal, start=(0.0, 0.0, 0.0), object_name: str | None = None, mo
         goal, start: world poses (3,). object_name: the simulated object (default: the model's).
         model: forward model (name, path or ForwardModel) for the Kayser policy.
         policy: "kayser" (plan, follow, replan on deviation), "grp", "pushnet" (the Push-Net greedy
-            policy) or "kayser_pushnet" (the Kayser planner with Push-Net ranking its candidates).
+            policy), "kayser_pushnet" (the Kayser planner with Push-Net ranking its candidates),
+            "kayser_opt" (the first plan optimised, :attr:`ExecutionOptions.optimize` "first"; the
+            replans are fast first solutions) or "kayser_opt_all" (every plan optimised).
         task: for GRP and Push-Net, which dimensions they work on. on_frame: receives an RGB frame
             after each push (worlds with ``render()`` only). pushnet: a Push-Net file or loaded
             network for the Push-Net policies.
@@ -161,7 +166,7 @@ def simulate_run(goal, start=(0.0, 0.0, 0.0), object_name: str | None = None, mo
     scene = load_scene(scene)
     fm = load_model(model)
     spec = simulated_object(object_name, fm)
-    if policy in ("kayser", "kayser_pushnet"):
+    if policy in PLANNING_POLICIES:
         _check_footprints(ObjectSpec.from_dict(fm.object_spec), spec)
     options = options or ExecutionOptions()
     why = CollisionChecker(scene, spec).why_invalid(np.asarray(start, float))
@@ -190,15 +195,17 @@ def simulate_run(goal, start=(0.0, 0.0, 0.0), object_name: str | None = None, mo
         sim = SimulatedWorld(w, record_frame if on_frame is not None else None)
         if on_frame is not None:
             on_frame(w.render())
-        if policy in ("kayser", "kayser_pushnet"):
+        if policy in PLANNING_POLICIES:
             extra = dict(planner_options or {})
             if policy == "kayser_pushnet":
                 from .pushnet.policy import PushNetScorer
 
                 extra["scorer"] = PushNetScorer(net, ObjectSpec.from_dict(fm.object_spec))
             planner = Planner(fm, scene, position_tolerance=pt[0], orientation_tolerance=pt[1], **extra)
-            ex = Executor(planner, sim.observe, sim.execute,
-                          replace(options, success_tolerance=success_tolerance or pt))
+            run_options = replace(options, success_tolerance=success_tolerance or pt)
+            if policy in OPTIMIZING and options.optimize is None:
+                run_options = replace(run_options, optimize=OPTIMIZING[policy])
+            ex = Executor(planner, sim.observe, sim.execute, run_options)
             return ex.run(goal, seed=seed)
         tol = success_tolerance or pt
         region_goal = np.asarray(goal, float)

@@ -16,7 +16,7 @@ A plan of K pushes that ends within ``position_tolerance`` (m) and
 ``orientation_tolerance`` (rad) of the goal thus needs
 ``K * T >= path - position_tolerance`` and ``K * W >= |wrap(goal θ - start θ)| -
 orientation_tolerance``: :func:`push_lower_bound` returns the larger of the two
-ceilings. :class:`DistanceField` is a grid version of the path length from
+ceilings (or more: see below). :class:`DistanceField` is a grid version of the path length from
 every point to one goal, for an optimiser's admissible cost-to-go.
 
 Why the computed path is never too long:
@@ -37,13 +37,19 @@ Why the computed path is never too long:
 Where a start or goal centre lies outside that region (a start that touches an
 obstacle), the bound falls back to the straight distance ``|goal - start|``,
 which bounds every path. A sampled :class:`PushReach` can miss the model's true
-maximum slightly; its ``margin`` (5 %) and a local refinement make that unlikely.
+maximum slightly; its ``margin`` (1 %) and a local refinement make that unlikely.
+
+The two counts combine: K pushes whose translations add up to the path and whose
+turns add up to the turn have a mean (translation, turn) inside the convex hull of
+what one push achieves, and a push that moves far turns little, so
+:meth:`PushReach.pushes` (the smallest K whose mean demand lies under the hull's
+upper right edge) can exceed both ceilings.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import shapely
@@ -83,19 +89,57 @@ GRID_OVERESTIMATE = _grid_overestimate()
 @dataclass(frozen=True)
 class PushReach:
     """The most one push can do under a forward model: ``translation`` (m), the largest change of
-    the object's position, and ``rotation`` (rad), the largest |change of orientation|."""
+    the object's position, and ``rotation`` (rad), the largest |change of orientation|.
+
+    ``frontier`` (optional, (M, 2): translation increasing, rotation decreasing) is the upper
+    right edge of the convex hull of what single pushes achieve, (|Δp|, |Δθ|) pairs: a push that
+    moves far may turn little. Without it the reach is the rectangle
+    [0, translation] x [0, rotation].
+    """
 
     translation: float
     rotation: float
+    frontier: np.ndarray | None = field(default=None, compare=False, repr=False)
 
     def __post_init__(self):
         for name in ("translation", "rotation"):
             v = validate.number(getattr(self, name), f"PushReach.{name}", 0.0, low_open=True,
                                 unit="m" if name == "translation" else "rad")
             object.__setattr__(self, name, v)
+        f = self.frontier
+        if f is None:
+            f = np.array([[0.0, self.rotation], [self.translation, self.rotation]])
+        f = np.asarray(f, float)
+        if f.ndim != 2 or f.shape[1] != 2 or not np.all(np.isfinite(f)) or np.any(f < 0):
+            raise InvalidArgument("PushReach.frontier must be (M, 2) non-negative finite (translation, rotation)")
+        object.__setattr__(self, "frontier", f)
+
+    def rotation_at(self, translation) -> np.ndarray:
+        """The largest mean turn (rad) over pushes whose mean translation is at least
+        ``translation`` (m): the convex frontier (a concave, non-increasing function); -inf
+        beyond the reach."""
+        a = np.asarray(translation, float)
+        f = self.frontier
+        out = np.interp(a, f[:, 0], f[:, 1], left=f[0, 1])
+        return np.where(a > f[-1, 0] * (1 + 1e-12), -np.inf, out)
+
+    def pushes(self, translation: float, rotation: float) -> float:
+        """The fewest pushes whose sum of translations reaches ``translation`` (m) and whose sum of
+        turns reaches ``rotation`` (rad): the smallest K with ``rotation_at(translation / K) >=
+        rotation / K`` (the mean of K pushes lies in the hull of one push's reach)."""
+        if math.isinf(translation):
+            return math.inf
+        tp = math.ceil(max(0.0, translation) / self.translation - 1e-9)
+        rp = math.ceil(max(0.0, rotation) / self.rotation - 1e-9)
+        k = max(tp, rp)
+        if k == 0:
+            return 0
+        while float(self.rotation_at(translation / k)) < rotation / k - 1e-12:
+            k += 1
+        return k
 
     @classmethod
-    def of_model(cls, model, spec, bounds, samples: int = 20000, seed: int = 0, margin: float = 1.05,
+    def of_model(cls, model, spec, bounds, samples: int = 20000, seed: int = 0, margin: float = 1.01,
                  refine: int = 8) -> "PushReach":
         """The reach of ``model`` (a model or a shipped name) for object ``spec`` within push
         ``bounds`` (a :class:`pokeplan.objects.PushBounds`).
@@ -105,7 +149,12 @@ class PushReach:
         17 beta values from -beta_max to beta_max, d at d_min and d_max); the ``refine`` best of
         each kind are polished by a bounded Nelder-Mead search. The maxima of hypot(dx, dy) and
         |dθ| are scaled by ``margin``: a sampled maximum can miss the true maximum slightly, and
-        the margin makes that unlikely to matter. The model is called as the planner calls it
+        the margin makes that unlikely to matter. With the refinement the maxima of the shipped
+        models agree to five digits from 2 000 to 200 000 samples and across seeds
+        (``experiments/lower_bounds.py``, "reach_stability" in its JSON); the default 1 % margin
+        is far above that spread. The ``frontier`` is the upper right hull of all evaluated
+        pushes, scaled by the same margin. ``refine=0`` skips the polishing (fast: about 30 ms
+        for the shipped networks; an optimiser's pruning uses that with a larger margin). The model is called as the planner calls it
         (the planner clips s below 1 the same way).
         """
         from scipy.optimize import minimize
@@ -143,6 +192,7 @@ class PushReach:
         trans = np.hypot(d[:, 0], d[:, 1])
         rot = np.abs(d[:, 2])
         best_t, best_r = float(trans.max()), float(rot.max())
+        points = [np.column_stack([trans, rot])]
         box = list(zip(low, np.minimum(high, [top_s, high[1], high[2]])))
         for values, col in ((trans, 0), (rot, 1)):
             for i in np.argsort(values)[::-1][:refine]:
@@ -156,10 +206,29 @@ class PushReach:
                 dd = disp(np.clip(np.asarray(res.x, float), low, [top_s, high[1], high[2]])[None])[0]
                 best_t = max(best_t, math.hypot(dd[0], dd[1]))
                 best_r = max(best_r, abs(dd[2]))
-        return cls(best_t * margin, best_r * margin)
+                points.append(np.array([[math.hypot(dd[0], dd[1]), abs(dd[2])]]))
+        return cls(best_t * margin, best_r * margin, margin * _upper_right_hull(np.vstack(points)))
 
 
 # --- geometry -----------------------------------------------------------------------------------
+def _upper_right_hull(points: np.ndarray) -> np.ndarray:
+    """The upper right chain of the convex hull of (translation, rotation) points (N, 2), from the
+    point of largest rotation (and, among those, largest translation) to the point of largest
+    translation (largest rotation among those): translation increasing, rotation decreasing."""
+    from scipy.spatial import ConvexHull
+
+    p = np.vstack([points, [[0.0, 0.0]]])
+    hull = p[ConvexHull(p).vertices]  # counter-clockwise
+    top = int(np.lexsort((hull[:, 0], hull[:, 1]))[-1])  # max rotation, then max translation
+    right = int(np.lexsort((hull[:, 1], hull[:, 0]))[-1])  # max translation, then max rotation
+    chain = [top]
+    i = top
+    while i != right:  # clockwise from the top to the right: the upper right edge
+        i = (i - 1) % len(hull)
+        chain.append(i)
+    return hull[chain]
+
+
 def _contour(contour) -> Contour:
     if isinstance(contour, ObjectSpec):
         return contour.contour
@@ -458,7 +527,9 @@ def push_lower_bound(scene, contour, start, goal, reach: PushReach, position_tol
     position tolerance; every push turns the object by at most ``reach.rotation``, and the
     turns add up to at least |wrap(goal θ - start θ)| minus the orientation tolerance.
 
-    Returns ``bound`` (max of ``translation_pushes`` and ``rotation_pushes``; ``math.inf`` when
+    Returns ``bound`` (``joint_pushes``: the fewest pushes whose mean demand, (path - tolerance,
+    turn - tolerance) / K, one push's reach hull covers (:meth:`PushReach.pushes`); at least
+    ``translation_pushes`` and ``rotation_pushes``, the two ceilings alone; ``math.inf`` when
     the region does not connect start and goal), ``path_length_m``, ``path_metric``
     ("geodesic" or "euclidean", the fallback where start or goal lies outside the region),
     ``rotation_rad``, ``inscribed_radius_m``, ``obstacle_radius_m`` (the obstacle buffer of the
@@ -495,7 +566,8 @@ def push_lower_bound(scene, contour, start, goal, reach: PushReach, position_tol
     else:
         tp = max(0, math.ceil(max(0.0, path - ptol) / reach.translation - 1e-9))
     rp = max(0, math.ceil(max(0.0, rotation - otol) / reach.rotation - 1e-9))
-    return {"bound": max(tp, rp), "path_length_m": path, "path_metric": metric, "rotation_rad": rotation,
-            "translation_pushes": tp, "rotation_pushes": rp, "inscribed_radius_m": r,
+    joint = reach.pushes(max(0.0, path - ptol), max(0.0, rotation - otol))
+    return {"bound": joint, "path_length_m": path, "path_metric": metric, "rotation_rad": rotation,
+            "translation_pushes": tp, "rotation_pushes": rp, "joint_pushes": joint, "inscribed_radius_m": r,
             "obstacle_radius_m": orad, "reach_translation_m": reach.translation,
             "reach_rotation_rad": reach.rotation}

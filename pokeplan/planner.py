@@ -412,7 +412,7 @@ class Planner:
 
         key = ("reach", id(self.model))
         if key not in self._bounds_cache:
-            r = PushReach.of_model(self.model, self.spec, self.options.bounds)
+            r = PushReach.of_model(self.model, self.spec, self.options.bounds, refine=0, margin=1.05)
             self._bounds_cache = {k: v for k, v in self._bounds_cache.items() if k[0] != "reach"}
             self._bounds_cache[key] = (r.translation, r.rotation)
         reach = self._bounds_cache[key]

@@ -185,9 +185,9 @@ def run_protocol(trials, policy: str = "kayser", models_dir=None, max_pushes: in
     """
     import multiprocessing as mp
 
-    from .bench import policy_name
+    from .bench import POLICIES, policy_name
 
-    if policy not in ("kayser", "grp", "pushnet", "kayser_pushnet"):
+    if policy not in POLICIES:
         policy = policy_name(policy)
     workers = validate.integer(workers, "workers", 1, 64)
     if isinstance(trials, (str, bytes)) or not all(isinstance(t, ProtocolTrial) for t in trials):

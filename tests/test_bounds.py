@@ -211,3 +211,31 @@ def test_bad_input():
     with pytest.raises(InvalidArgumentType):
         push_lower_bound(None, Contour([[-0.05, -0.03], [0.05, -0.03], [0.05, 0.03], [-0.05, 0.03]]),
                          (0, 0, 0), (0.1, 0, 0), (0.05, 0.5))
+
+
+def test_the_joint_bound_uses_the_reach_hull():
+    """A push that moves far turns little: demanding both needs more pushes than either ceiling."""
+    from pokeplan.bounds import PushReach
+
+    reach = PushReach(0.08, 1.0, frontier=np.array([[0.0, 1.0], [0.05, 0.5], [0.08, 0.0]]))
+    assert reach.pushes(0.16, 0.0) == 2 and reach.pushes(0.0, 1.0) == 1
+    assert reach.pushes(0.16, 1.0) == 3  # K = 2 would need 0.08 m and 0.5 rad each: beyond the hull
+    assert reach.pushes(0.0, 0.0) == 0 and reach.pushes(float("inf"), 0.0) == float("inf")
+    rect = PushReach(0.08, 1.0)  # no frontier: the rectangle, the larger ceiling
+    assert rect.pushes(0.16, 1.0) == 2
+
+
+def test_the_reach_hull_covers_every_sampled_push():
+    from pokeplan.bounds import PushReach
+
+    m = load_model("box_uniform")
+    spec = ObjectSpec.from_dict(m.object_spec)
+    reach = PushReach.of_model(m, spec, PushBounds(), samples=3000, seed=0, refine=0, margin=1.0)
+    u = PushBounds().sample(np.random.default_rng(7), 3000)
+    d = m.predict(spec.features(u))
+    t, r = np.hypot(d[:, 0], d[:, 1]), np.abs(d[:, 2])
+    inside = t <= reach.translation * (1 + 1e-9)
+    assert inside.mean() > 0.99  # fresh pushes: a sampled maximum may be passed rarely and barely
+    assert np.all(reach.rotation_at(t[inside]) >= r[inside] - 0.02)
+    f = reach.frontier
+    assert np.all(np.diff(f[:, 0]) > 0) and np.all(np.diff(f[:, 1]) <= 0)

@@ -75,7 +75,17 @@ class Extender:
                 return tree.add(nxt[i], node, cand[i], costs[j], st.end[j])
         return -1
 
-    def children(self, tree: Tree, nodes, n: int):
+    def long_candidates(self, n: int) -> np.ndarray:
+        """(n, 3) pushes: half uniform within the bounds, half with ``d`` in the top quarter of its
+        range (a plan with few pushes is made of long ones; the uniform half keeps the short
+        pushes a precise approach needs)."""
+        cand = self.candidates(n)
+        low, high = self.problem.options.bounds.low[2], self.problem.options.bounds.high[2]
+        half = n // 2
+        cand[:half, 2] = high - 0.25 * (high - low) * self.rng.random(half)
+        return cand
+
+    def children(self, tree: Tree, nodes, n: int, long: bool = False):
         """``n`` random pushes from each of ``nodes`` (M,), predicted in one model call: parent
         nodes (M n,), controls (M n, 3), predicted poses (M n, 3), whether each end pose is valid
         (M n,) (None when ``stop()`` interrupted the check) and the contact change (M n,) m from
@@ -83,7 +93,7 @@ class Extender:
         pr = self.problem
         self.attempts += len(nodes)
         nodes = np.repeat(np.asarray(nodes, dtype=int), n)
-        cand = self.candidates(len(nodes))
+        cand = self.long_candidates(len(nodes)) if long else self.candidates(len(nodes))
         disp = pr.model.predict(pr.spec.features(cand))  # object frame: the same at every pose
         nxt = se2.compose(tree.states[nodes], disp)
         ok = pr.checker.poses_valid(nxt, stop=self.stop)

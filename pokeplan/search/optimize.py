@@ -198,7 +198,7 @@ def sst(problem: SearchProblem, tree: Tree, extender: Extender, rng: np.random.G
 def beam(problem: SearchProblem, tree: Tree, extender: Extender, stop, pushes_to_go: PushesToGo, width: int,
          candidates: int, best_cost: float = np.inf) -> int:
     """Beam search from the root: at every depth, ``candidates`` random pushes from each of the
-    ``width`` frontier nodes; the children with the lowest pushes-to-go score (``PushesToGo.score``
+    ``width`` frontier nodes (half of them long: :meth:`Extender.long_candidates`); the children with the lowest pushes-to-go score (``PushesToGo.score``
     plus the contact-change penalty), at most one per witness ball, that pass the full push check
     form the next frontier. Returns the cheapest goal node of the first depth that reaches the goal
     region, or -1 (also when the depth reaches ``best_cost``: no cheaper plan that way)."""
@@ -210,7 +210,7 @@ def beam(problem: SearchProblem, tree: Tree, extender: Extender, stop, pushes_to
         depth += 1
         if depth >= best_cost - 1e-9:
             return -1
-        nodes, us, xs, ok, change = extender.children(tree, frontier, candidates)
+        nodes, us, xs, ok, change = extender.children(tree, frontier, candidates, long=True)
         if ok is None:
             return -1
         ok &= depth + pushes_to_go(xs) < best_cost - 1e-9
@@ -237,15 +237,23 @@ def beam(problem: SearchProblem, tree: Tree, extender: Extender, stop, pushes_to
 
 
 def optimize(problem: SearchProblem, tree: Tree, extender: Extender, rng: np.random.Generator, best: int, stop,
-             reach, pushes_to_go: "PushesToGo") -> int:
+             reach, pushes_to_go: PushesToGo) -> int:
     """Improve the solution ending at ``best`` with the options' optimizer until ``stop()``; the
-    returned goal node never costs more than ``best``."""
+    returned goal node never costs more than ``best``.
+
+    "shortcut": shortcut the first solution until no shortcut helps. "sst": SST until the
+    budget ends. "beam": beam searches of width 4, 8, 16, ... (4 k candidates per node) until
+    the budget ends or the width passes 1024. "all": the beam searches, each better plan
+    shortcut, then SST (shortcutting every better plan) for the rest of the budget.
+    """
     name = problem.options.optimizer
+    polish = name == "all"
 
     def improve(node):
-        return shortcut(problem, tree, extender, node, stop, reach) if name in ("shortcut", "both") else node
+        return shortcut(problem, tree, extender, node, stop, reach) if polish else node
 
-    best = improve(best)
+    if name == "shortcut":
+        return shortcut(problem, tree, extender, best, stop, reach)
     if name in ("beam", "all"):
         width, candidates = 4, 4 * problem.options.k
         while not stop() and width <= 1024:
@@ -253,6 +261,6 @@ def optimize(problem: SearchProblem, tree: Tree, extender: Extender, rng: np.ran
             if found >= 0 and tree.costs[found] < tree.costs[best]:
                 best = improve(found)
             width *= 2
-    if name in ("sst", "both", "all"):
-        best = sst(problem, tree, extender, rng, best, stop, pushes_to_go, on_solution=improve)
+    if name in ("sst", "all"):
+        best = sst(problem, tree, extender, rng, best, stop, pushes_to_go, on_solution=improve if polish else None)
     return best

@@ -25,7 +25,7 @@ __all__ = ["GoalRegion", "PlannerOptions", "PlanningError", "Scorer", "SearchPro
 MAX_K = 4096  # candidate pushes per extension
 MAX_ITERATIONS = 100_000_000
 MAX_NODES = 10_000_000
-OPTIMIZERS = ("shortcut", "sst", "both", "beam", "all")
+OPTIMIZERS = ("shortcut", "sst", "beam", "all")
 
 
 class PlanningError(PokeplanError):
@@ -125,8 +125,9 @@ class PlannerOptions:
     plan found. optimizer: "shortcut" (model-based shortcuts between
     non-adjacent nodes of the best path), "sst" (Stable Sparse RRT: best-first
     selection within ``selection_radius``, one node per witness ball of
-    ``witness_radius``, branch and bound on a lower bound of the pushes to go)
-    or "both" (SST, shortcutting every better solution it finds).
+    ``witness_radius``, branch and bound on a lower bound of the pushes to go),
+    "beam" (beam searches guided by that bound, widening until the budget ends)
+    or "all" (the beams, each better plan shortcut, then SST).
 
     Costs (:class:`pokeplan.search.cost.PlanCost`): one per push, plus
     ``travel_weight`` per meter the pusher travels between pushes (end of one
@@ -151,7 +152,7 @@ class PlannerOptions:
     shortcut: bool = True
     risk: float = 0.0
     optimize: bool = False
-    optimizer: str = "both"
+    optimizer: str = "all"
     optimize_iterations: int | None = None
     travel_weight: float = 0.2
     clearance_weight: float = 0.0
