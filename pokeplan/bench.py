@@ -327,7 +327,8 @@ def run_trial(args) -> dict:
                            pushnet=pushnet, world=world,
                            realism=realism)
         row = {"success": rec.success, "reason": rec.reason, "pushes": rec.num_pushes, "replans": rec.num_replans,
-               "time_s": rec.time_s, "final_pose": rec.final_pose.tolist()}
+               "time_s": rec.time_s, "final_pose": rec.final_pose.tolist(),
+               "planned_pushes": rec.plans[0].num_pushes if rec.plans else None}
     except PokeplanError as exc:
         row = {"success": False, "reason": "error", "pushes": 0, "replans": 0, "time_s": 0.0, "error": str(exc)}
     return {"key": trial.key, "policy": policy, **asdict(trial), **row}

@@ -95,6 +95,7 @@ def _realism_options(f):
                         help="Observation or execution noise (m, rad), repeatable, e.g. --noise obs=0.002,0.02.")(f)
 
 
+RUN_OPTIMIZE_DEFAULT = "first"  # pokeplan run: the measured choice (README, "Shorter plans")
 ADAPT_DEFAULT = True  # the measured choice: fewer pushes and replans with a wrong centre of mass, none lost with the right one (experiments/results/bench_adapt.json)
 
 
@@ -682,9 +683,14 @@ def plan(goal, start, model_name, scene, planner_name, time_limit, max_iteration
 @_adapt_option
 @click.option("--risk", default=0.0, show_default=True, type=float,
               help="For --policy kayser: penalty per unit of an ensemble model's spread.")
+@click.option("--optimize", "optimize", type=click.Choice(["none", "first", "all"]), default=RUN_OPTIMIZE_DEFAULT,
+              show_default=True, help="For --policy kayser: which plans the anytime optimiser improves (replans "
+                                      "stay fast first solutions with 'first').")
+@click.option("--optimize-time-limit", default=2.0, show_default=True, type=float,
+              help="Seconds an optimised plan may take.")
 def run_cmd(goal, start, object_name, model_name, scene, policy, scorer, pushnet_path, seed, max_pushes,
             position_threshold, orientation_threshold, position_tolerance, orientation_tolerance, plan_time_limit,
-            as_json, plot, gui, record, world, noise, randomize, adapt, risk):
+            as_json, plot, gui, record, world, noise, randomize, adapt, risk, optimize, optimize_time_limit):
     """Push the object to --goal in closed loop (plan, follow, replan on deviation), in PyBullet or any --world."""
     from .bench import policy_name, simulate_run, simulated_object
     from .worlds.realism import parse_realism
@@ -697,7 +703,9 @@ def run_cmd(goal, start, object_name, model_name, scene, policy, scorer, pushnet
     sc = load_scene(scene)
     options = ExecutionOptions(position_threshold=position_threshold, orientation_threshold=orientation_threshold,
                                max_pushes=max_pushes, plan_time_limit=plan_time_limit,
-                               adapt=adapt and policy == "kayser")
+                               adapt=adapt and policy == "kayser",
+                               optimize=optimize if policy == "kayser" else None,
+                               optimize_time_limit=optimize_time_limit)
     frames = [] if record else None
     policy = policy_name(policy, scorer)
     if pushnet_path and "pushnet" not in policy:
@@ -739,7 +747,8 @@ def run_cmd(goal, start, object_name, model_name, scene, policy, scorer, pushnet
 @click.option("--tasks", default="reposition,reorient,both", show_default=True)
 @click.option("--objects", default=None, help="NAME or NAME:MODEL, comma separated [default: the benchmark set].")
 @click.option("--policies", default="kayser,grp", show_default=True,
-              help="kayser, grp, pushnet, kayser_pushnet (the last two need --pushnet).")
+              help="kayser, grp, pushnet, kayser_pushnet (these two need --pushnet), kayser_opt (first plan "
+                   "optimised), kayser_opt_all (every plan optimised).")
 @click.option("--pushnet", "pushnet_path", type=click.Path(), default=None, help="Push-Net weights.")
 @click.option("--trials", "n_trials", default=20, show_default=True, type=int, help="Trials per task and object.")
 @click.option("--scenes", default="", help="Obstacle scenes too: wall_gap,u_trap,clutter.")

@@ -49,9 +49,9 @@ def _prism(fcl, poly: np.ndarray, height: float):
 
 
 def _transform(fcl, x, y, yaw, z=0.0):
-    c, s = math.cos(yaw), math.sin(yaw)
-    rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    return fcl.Transform(rot, np.array([x, y, z]))
+    """A rotation by ``yaw`` about z (as the quaternion (w, x, y, z), cheaper than a matrix) and a
+    translation."""
+    return fcl.Transform(np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]), np.array([x, y, z]))
 
 
 class CollisionChecker:
@@ -152,7 +152,11 @@ class CollisionChecker:
             data = fcl.CollisionData(request=self._req)
             self._manager.collide(body, data, fcl.defaultCollisionCallback)
             return bool(data.result.is_collision)
-        return any(fcl.collide(body, ob, self._req, fcl.CollisionResult()) for ob in self._obstacles)
+        result = fcl.CollisionResult()  # stays empty until a collision, which ends the loop
+        for ob in self._obstacles:
+            if fcl.collide(body, ob, self._req, result):
+                return True
+        return False
 
     def _hit_name(self, body) -> str | None:
         """Name of the first obstacle ``body`` touches, or None (for messages)."""

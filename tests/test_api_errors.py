@@ -10,15 +10,10 @@ import pytest
 from pokeplan.bench import make_trials, policy_name, run_bench, simulate_run, simulated_object
 from pokeplan.errors import InvalidArgument, InvalidArgumentType, PokeplanError
 from pokeplan.execute import ExecutionOptions, Executor
-from pokeplan.model import ModelConfig, ModelError, check_same_object, fit, load_model
+from pokeplan.model import ModelConfig, ModelError, check_same_object, fit
 from pokeplan.objects import load_object
 from pokeplan.planner import GoalRegion, Planner
 from pokeplan.scene import Scene, SceneError
-
-
-@pytest.fixture(scope="module")
-def model():
-    return load_model("box_uniform")
 
 
 @pytest.mark.parametrize("call,exc,match", [

@@ -18,16 +18,6 @@ R = 0.02  # disc radius of the geometric tests (m)
 
 
 @pytest.fixture(scope="module")
-def model():
-    return load_model("box_uniform")
-
-
-@pytest.fixture(scope="module")
-def spec(model):
-    return ObjectSpec.from_dict(model.object_spec)
-
-
-@pytest.fixture(scope="module")
 def reach(model, spec):
     return PushReach.of_model(model, spec, PushBounds())
 

@@ -12,16 +12,10 @@ from pokeplan.bench import make_trials, simulate_run, tables
 from pokeplan.cli import main
 from pokeplan.errors import PokeplanError
 from pokeplan.execute import ExecutionOptions, Executor, ObjectLost, SimulatedWorld
-from pokeplan.model import load_model
 from pokeplan.objects import ObjectSpec, load_object
 from pokeplan.planner import Planner
 from pokeplan.policies import GreedyReactivePolicy, run_policy
 from pokeplan.worlds import PushWorld
-
-
-@pytest.fixture(scope="module")
-def model():
-    return load_model("box_uniform")
 
 
 class ScriptedRobot:

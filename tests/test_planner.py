@@ -10,21 +10,9 @@ from click.testing import CliRunner
 
 from pokeplan import se2
 from pokeplan.cli import main
-from pokeplan.model import load_model
-from pokeplan.objects import ObjectSpec
 from pokeplan.errors import InvalidArgument, InvalidArgumentType
 from pokeplan.planner import GoalRegion, Planner, PlanningError
 from pokeplan.scene import Obstacle, Scene, load_scene
-
-
-@pytest.fixture(scope="module")
-def model():
-    return load_model("box_uniform")
-
-
-@pytest.fixture(scope="module")
-def spec(model):
-    return ObjectSpec.from_dict(model.object_spec)
 
 
 def replay(model, spec, plan):

@@ -10,8 +10,6 @@ import pytest
 
 from pokeplan import se2
 from pokeplan.collision import CollisionChecker
-from pokeplan.model import load_model
-from pokeplan.objects import ObjectSpec
 from pokeplan.scene import Scene, load_scene
 from pokeplan.search import GoalRegion, PlannerOptions, SearchProblem, Tree, plan_cost, solve
 from pokeplan.search.optimize import PushesToGo
@@ -26,11 +24,6 @@ class ExactTranslationModel:
         f = np.atleast_2d(features)
         ang = f[:, 2] + f[:, 3]  # inward normal alpha + push angle beta
         return np.column_stack([f[:, 4] * np.cos(ang), f[:, 4] * np.sin(ang), np.zeros(len(f))])
-
-
-@pytest.fixture(scope="module")
-def spec():
-    return ObjectSpec.from_dict(load_model("box_uniform").object_spec)
 
 
 def toy_problem(spec, goal, **options):

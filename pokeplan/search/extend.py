@@ -10,6 +10,8 @@ node's incoming push, plus the model's risk penalty.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .. import se2
@@ -48,9 +50,12 @@ class Extender:
         self.attempts += 1
         pr = self.problem
         o = pr.options
-        pose = tree.states[node].copy()
+        pose = tree.states[node]
         cand = self.candidates()
-        nxt, penalty = pr.successors_with_risk(pose, cand)
+        if pr.uses_risk:
+            nxt, penalty = pr.successors_with_risk(pose, cand)
+        else:
+            nxt, penalty = pr.successors(pose, cand), 0.0
         if o.scorer is not None:
             score = scores_of(o.scorer, pose, target, cand) + penalty
         else:
@@ -64,15 +69,19 @@ class Extender:
         if not order:
             return -1
         st = pr.stroke(pose, cand[order])
-        costs = tree.costs[node] + edge_costs(pr, tree.ends[node], st.prepush, nxt[order])
+        bounded = max_cost < np.inf
+        if bounded:  # the optimiser's bound: skip what would cost too much before checking it
+            costs = tree.costs[node] + edge_costs(pr, tree.ends[node], st.prepush, nxt[order])
         leaving = node == 0 and pr.start_touching
         for j, i in enumerate(order):
             if j % 8 == 7 and self.stop is not None and self.stop():
                 return -1
-            if costs[j] >= max_cost:
+            if bounded and costs[j] >= max_cost:
                 continue
             if pr.push_free(pose, nxt[i], st.prepush[j], st.end[j], leaving):
-                return tree.add(nxt[i], node, cand[i], costs[j], st.end[j])
+                cost = costs[j] if bounded else tree.costs[node] + self._edge_cost(tree.ends[node], st.prepush[j],
+                                                                                    nxt[i])
+                return tree.add(nxt[i], node, cand[i], cost, st.end[j])
         return -1
 
     def long_candidates(self, n: int) -> np.ndarray:
@@ -84,6 +93,15 @@ class Extender:
         half = n // 2
         cand[:half, 2] = high - 0.25 * (high - low) * self.rng.random(half)
         return cand
+
+    def _edge_cost(self, previous_end, prepush, next_pose) -> float:
+        """:func:`~pokeplan.search.cost.edge_costs` of one push (the first-solution fast path)."""
+        o = self.problem.options
+        if o.clearance_weight > 0:
+            return float(edge_costs(self.problem, previous_end, prepush[None], next_pose[None])[0])
+        if o.travel_weight == 0 or math.isnan(previous_end[0]):
+            return 1.0
+        return 1.0 + o.travel_weight * math.hypot(prepush[0] - previous_end[0], prepush[1] - previous_end[1])
 
     def children(self, tree: Tree, nodes, n: int, long: bool = False):
         """``n`` random pushes from each of ``nodes`` (M,), predicted in one model call: parent
