@@ -95,7 +95,7 @@ def _realism_options(f):
                         help="Observation or execution noise (m, rad), repeatable, e.g. --noise obs=0.002,0.02.")(f)
 
 
-RUN_OPTIMIZE_DEFAULT = "first"  # pokeplan run: the measured choice (README, "Shorter plans")
+RUN_OPTIMIZE_DEFAULT = "all"  # pokeplan run: the measured choice (experiments/results/closed_loop_scenes/summary.json)
 ADAPT_DEFAULT = True  # the measured choice: fewer pushes and replans with a wrong centre of mass, none lost with the right one (experiments/results/bench_adapt.json)
 
 
@@ -684,8 +684,8 @@ def plan(goal, start, model_name, scene, planner_name, time_limit, max_iteration
 @click.option("--risk", default=0.0, show_default=True, type=float,
               help="For --policy kayser: penalty per unit of an ensemble model's spread.")
 @click.option("--optimize", "optimize", type=click.Choice(["none", "first", "all"]), default=RUN_OPTIMIZE_DEFAULT,
-              show_default=True, help="For --policy kayser: which plans the anytime optimiser improves (replans "
-                                      "stay fast first solutions with 'first').")
+              show_default=True, help="For --policy kayser with --scorer model: which plans the anytime optimiser "
+                                      "improves (replans stay fast first solutions with 'first').")
 @click.option("--optimize-time-limit", default=2.0, show_default=True, type=float,
               help="Seconds an optimised plan may take.")
 def run_cmd(goal, start, object_name, model_name, scene, policy, scorer, pushnet_path, seed, max_pushes,
@@ -704,7 +704,7 @@ def run_cmd(goal, start, object_name, model_name, scene, policy, scorer, pushnet
     options = ExecutionOptions(position_threshold=position_threshold, orientation_threshold=orientation_threshold,
                                max_pushes=max_pushes, plan_time_limit=plan_time_limit,
                                adapt=adapt and policy == "kayser",
-                               optimize=optimize if policy == "kayser" else None,
+                               optimize=optimize if policy == "kayser" and scorer == "model" else None,
                                optimize_time_limit=optimize_time_limit)
     frames = [] if record else None
     policy = policy_name(policy, scorer)

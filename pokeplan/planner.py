@@ -95,7 +95,7 @@ class Plan:
     ``cost``: the plan's cost terms (:class:`pokeplan.search.cost.PlanCost`).
     ``first_solution_pushes`` / ``first_solution_time_s``: the Kayser search's
     first solution, before shortening and optimising (-1 / NaN: none, or a
-    stock planner).
+    stock planner). ``optimized``: the anytime optimiser ran on this plan.
     """
 
     status: str
@@ -117,6 +117,7 @@ class Plan:
     cost: PlanCost | None = None
     first_solution_pushes: int = -1
     first_solution_time_s: float = math.nan
+    optimized: bool = False
 
     @property
     def num_pushes(self) -> int:
@@ -146,6 +147,7 @@ class Plan:
             "poses": self.poses.tolist(), "pushes": pushes, "tree_size": self.tree_size,
             "goal_distance": self.goal_distance,
             "cost": None if self.cost is None else self.cost.to_dict(),
+            "optimized": self.optimized,
             "first_solution": {"pushes": self.first_solution_pushes,
                                "time_s": None if math.isnan(self.first_solution_time_s)
                                else self.first_solution_time_s},
@@ -168,7 +170,8 @@ def _build_plan(problem: SearchProblem, poses, controls, status, elapsed, tree_s
     return Plan(status, poses[0].copy(), problem.goal_pose.copy(), poses, controls, co, cw, dw, pw,
                 float(elapsed), int(len(tree_states)), int(seed), name, gd,
                 np.asarray(tree_states, float), np.asarray(tree_parents, int),
-                plan_cost(problem, poses, controls), int(first_pushes), float(first_time))
+                plan_cost(problem, poses, controls), int(first_pushes), float(first_time),
+                bool(problem.options.optimize and name == "kayser"))
 
 
 def _make_kayser_class(ob, oc):

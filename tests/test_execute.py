@@ -10,7 +10,7 @@ from click.testing import CliRunner
 from pokeplan import se2
 from pokeplan.bench import make_trials, simulate_run, tables
 from pokeplan.cli import main
-from pokeplan.errors import PokeplanError
+from pokeplan.errors import InvalidArgument, PokeplanError
 from pokeplan.execute import ExecutionOptions, Executor, ObjectLost, SimulatedWorld
 from pokeplan.objects import ObjectSpec, load_object
 from pokeplan.planner import Planner
@@ -158,3 +158,28 @@ def test_cli_bench_quick_writes_tables_and_resumes(tmp_path):
     res = CliRunner().invoke(main, args)  # resume: nothing left to run
     assert res.exit_code == 0 and len((tmp_path / "rows.jsonl").read_text().splitlines()) == 8
     assert "**all**" in tables([json.loads(r) for r in rows])
+
+
+class ShovedRobot(ScriptedRobot):
+    """The object moves as the model predicts, but the first push is shoved 3 cm sideways: a replan."""
+
+    def execute(self, push):
+        super().execute(push)
+        if len(self.pushes) == 1:
+            self.pose = self.pose + np.array([0.0, 0.03, 0.0])
+
+
+@pytest.mark.parametrize("which, expected", [("none", False), ("first", True), ("all", True)])
+def test_the_executor_optimises_the_plans_it_is_told_to(model, which, expected):
+    planner = Planner(model, optimize_iterations=60, max_iterations=5000)
+    robot = ShovedRobot(model, (0, 0, 0))
+    rec = Executor(planner, robot.observe, robot.execute, ExecutionOptions(optimize=which)).run((0.25, 0.1, 0.5),
+                                                                                                seed=2)
+    assert rec.success and len(rec.plans) >= 2 and rec.steps[0].replanned
+    assert rec.plans[0].optimized == expected
+    assert all(p.optimized == (which == "all") for p in rec.plans[1:])
+    for p in rec.plans:
+        assert p.num_pushes <= p.first_solution_pushes
+    assert not planner.options.optimize  # the planner's own options are left as they were
+    with pytest.raises(InvalidArgument, match="optimize must be None or one of"):
+        ExecutionOptions(optimize="sometimes")

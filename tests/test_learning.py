@@ -301,6 +301,6 @@ def test_the_executor_gives_the_planner_its_model_back_and_never_writes_it(tmp_p
 def test_risk_needs_the_kayser_planner():
     from pokeplan.planner import Planner
 
-    with pytest.raises(InvalidArgument, match="risk weighs the Kayser planner's candidate scores"):
+    with pytest.raises(InvalidArgument, match="risk needs the Kayser planner; OMPL's EST scores no candidates"):
         Planner("box_uniform", planner="est", risk=1.0)
     Planner("box_uniform", planner="est", risk=0.0)  # no risk: every planner

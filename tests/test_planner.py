@@ -163,7 +163,8 @@ def test_bad_queries(model):
 
 PLAN_SCHEMA = {
     "type": "object",
-    "required": ["status", "planning_time_s", "seed", "start", "goal", "poses", "pushes", "tree_size"],
+    "required": ["status", "planning_time_s", "seed", "start", "goal", "poses", "pushes", "tree_size", "cost",
+                 "first_solution", "optimized"],
     "properties": {
         "status": {"enum": ["exact", "approximate", "failed"]},
         "planning_time_s": {"type": "number", "minimum": 0},
@@ -177,6 +178,14 @@ PLAN_SCHEMA = {
                            ("contact_object", "contact_world", "direction_world", "prepush_world")}
             | {"beta": {"type": "number"}, "distance": {"type": "number", "exclusiveMinimum": 0}}}},
         "tree_size": {"type": "integer", "minimum": 1},
+        "optimized": {"type": "boolean"},
+        "cost": {"type": "object", "required": ["total", "pushes", "travel_m", "travel_weight", "clearance",
+                                                 "clearance_weight"],
+                 "properties": {k: {"type": "number", "minimum": 0} for k in
+                                ("total", "travel_m", "travel_weight", "clearance", "clearance_weight")}
+                 | {"pushes": {"type": "integer", "minimum": 0}}},
+        "first_solution": {"type": "object", "required": ["pushes", "time_s"],
+                           "properties": {"pushes": {"type": "integer"}, "time_s": {"type": ["number", "null"]}}},
     },
     "$defs": {"pose": {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3},
               "xy": {"type": "array", "items": {"type": "number"}, "minItems": 2, "maxItems": 2}},
@@ -195,6 +204,25 @@ def test_cli_json_validates_against_the_schema(tmp_path):
     assert (tmp_path / "p.png").stat().st_size > 10_000
     res = CliRunner().invoke(main, ["plan", "--goal", "0.2,0.1,0.3"])
     assert res.exit_code == 0 and res.output.startswith("exact:")
+
+
+def test_cli_optimize_reports_its_costs_and_first_solution():
+    res = CliRunner().invoke(main, ["plan", "--goal", "0.3,0.1,1.0", "--optimize", "--optimize-iterations", "80",
+                                    "--max-iterations", "5000", "--time-limit", "30", "--json"])
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.output)
+    jsonschema = pytest.importorskip("jsonschema")
+    jsonschema.validate(out, PLAN_SCHEMA)
+    assert out["optimized"] and len(out["pushes"]) <= out["first_solution"]["pushes"]
+    c = out["cost"]
+    assert c["total"] == pytest.approx(c["pushes"] + c["travel_weight"] * c["travel_m"])
+    text = CliRunner().invoke(main, ["plan", "--goal", "0.3,0.1,1.0", "--optimize", "--optimize-iterations", "40",
+                                     "--max-iterations", "5000"]).output
+    assert "first solution" in text.splitlines()[1] and "pusher travel" in text.splitlines()[1]
+    for args, msg in ((["--optimizer", "sst"], "need --optimize"), (["--optimize", "--optimizer", "nope"], "nope"),
+                      (["--planner", "rrt", "--optimize"], "needs the Kayser planner")):
+        res = CliRunner().invoke(main, ["plan", "--goal", "0.3,0.1,1.0", *args])
+        assert res.exit_code == 2 and msg in res.output and "Traceback" not in res.output
 
 
 @pytest.mark.parametrize("args,msg", [
@@ -248,13 +276,19 @@ def test_kayser_planner_exports_its_tree_as_ompl_planner_data(model, monkeypatch
                 self.getPlannerData(data)
                 seen["vertices"], seen["edges"] = data.numVertices(), data.numEdges()
                 seen["start"] = data.numStartVertices()
+                pdef = self.getProblemDefinition()  # the solution went to the problem definition
+                path = pdef.getSolutionPath()
+                seen["exact"] = pdef.hasExactSolution()
+                seen["path"] = [(path.getState(i).getX(), path.getState(i).getY()) for i in range(path.getStateCount())]
                 return status
 
         return Exporting
 
     monkeypatch.setattr(planner_module, "_make_kayser_class", with_export)
     plan = Planner(model).plan((0, 0, 0), (0.2, 0.1, 0.5), seed=0)
-    assert seen == {"vertices": plan.tree_size, "edges": plan.tree_size - 1, "start": 1}
+    path = seen.pop("path")
+    assert seen == {"vertices": plan.tree_size, "edges": plan.tree_size - 1, "start": 1, "exact": True}
+    assert np.allclose(path, plan.poses[:, :2])
 
 
 def test_the_time_limit_holds_with_the_largest_k(model):

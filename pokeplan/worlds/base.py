@@ -16,7 +16,9 @@ Everything else (the poses before and after a push, the displacement in the
 object frame, "no contact" when the object did not move) the library computes
 from ``observe()``. A world may offer more (PyBullet's world returns a rich
 :class:`~pokeplan.worlds.pybullet.PushResult` from ``execute`` and can
-``render``), and code that finds such extras uses them.
+``render``), and code that finds such extras uses them. One such extra has a
+protocol here: :class:`ControlledPushing`, a pusher under closed-loop velocity
+control whose object path is recorded (the Hermans et al. baseline's trials).
 
 Worlds are made by a *factory*: ``factory(spec, scene, seed, gui) -> World``.
 Exploration calls it once per worker process, so a factory must be importable
@@ -32,6 +34,7 @@ import importlib
 import importlib.util
 import sys
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol, runtime_checkable
 
@@ -40,7 +43,8 @@ import numpy as np
 from ..errors import InvalidArgument, InvalidArgumentType, PokeplanError
 
 __all__ = ["World", "WorldFactory", "ObjectLost", "ResetUnavailable", "make_world", "load_factory",
-           "factory_name", "is_single_instance", "check_world"]
+           "factory_name", "is_single_instance", "check_world", "ControlledPushing", "ControlledPushResult",
+           "PushController"]
 
 
 class ObjectLost(PokeplanError):
@@ -64,6 +68,71 @@ class World(Protocol):
     def reset(self, pose) -> None: ...
 
     def close(self) -> None: ...
+
+
+# A closed-loop pusher controller: (object pose (3,), pusher centre (2,), t s since the start) -> world-frame
+# pusher velocity (2,) in m/s. It may keep state between calls (an estimate of the object's turn rate).
+PushController = Callable[[np.ndarray, np.ndarray, float], np.ndarray]
+
+
+@dataclass(frozen=True)
+class ControlledPushResult:
+    """One push under closed-loop velocity control (:meth:`ControlledPushing.push_controlled`).
+
+    Attributes (world frame, meters, radians, seconds):
+        times: (T,) time of each control step from the start of the push; ``times[0] == 0``.
+        object_path: (T, 3) the observed object pose (geometric centre) at each control step,
+            ``object_path[0]`` before the first command.
+        pusher_path: (T, 2) the observed pusher centre at the same instants.
+        commands: (T - 1, 2) the velocity the controller returned at each step but the last (m/s).
+        pose_before, pose_after: (3,) before the push and after the pusher left and the object settled.
+        contact_steps: physics steps with pusher-object contact.
+        tipped, off_table: the object tipped over or left the table (the push stops early then).
+        settle_steps: physics steps spent waiting for the object to stop afterwards.
+    """
+
+    times: np.ndarray
+    object_path: np.ndarray
+    pusher_path: np.ndarray
+    commands: np.ndarray
+    pose_before: np.ndarray
+    pose_after: np.ndarray
+    contact_steps: int
+    tipped: bool
+    off_table: bool
+    settle_steps: int = 0
+
+    @property
+    def no_contact(self) -> bool:
+        """The pusher never touched the object."""
+        return self.contact_steps == 0
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.times[-1]) if len(self.times) else 0.0
+
+    def to_dict(self) -> dict:
+        return {"times": self.times.tolist(), "object_path": self.object_path.tolist(),
+                "pusher_path": self.pusher_path.tolist(), "commands": self.commands.tolist(),
+                "pose_before": self.pose_before.tolist(), "pose_after": self.pose_after.tolist(),
+                "contact_steps": self.contact_steps, "tipped": self.tipped, "off_table": self.off_table,
+                "settle_steps": self.settle_steps}
+
+
+@runtime_checkable
+class ControlledPushing(Protocol):
+    """An optional extra of a world: a pusher under velocity control in closed loop.
+
+    ``push_controlled(start_world (2,), controller, duration_s, dt) -> ControlledPushResult``
+    places the pusher at ``start_world`` (clear of the object), then every ``dt`` seconds calls
+    ``controller(pose, pusher, t)`` with the observed object pose and pusher centre and moves
+    the pusher at the returned world-frame velocity until ``duration_s`` has passed; it records
+    the object's and the pusher's paths. Callers check ``isinstance(world, ControlledPushing)``.
+    The PyBullet :class:`~pokeplan.worlds.pybullet.PushWorld` has it.
+    """
+
+    def push_controlled(self, start_world, controller: PushController, duration_s: float,
+                        dt: float = ...) -> ControlledPushResult: ...
 
 
 WorldFactory = Callable[..., World]  # (spec: ObjectSpec, scene: Scene | None, seed: int, gui: bool) -> World

@@ -3,7 +3,9 @@
 It implements the :class:`pokeplan.worlds.base.World` protocol (observe,
 execute, reset, close) and offers more: ``execute`` returns a
 :class:`PushResult`, ``push((s, beta, d))`` pushes by an object-frame control,
-``render()`` draws the table.
+``push_controlled(start, controller, duration_s)`` moves the pusher under
+closed-loop velocity control and records the object's path, ``render()``
+draws the table.
 
 World frame: x-y on the table surface (z = 0 is the table top), meters and
 radians. Object poses are SE(2) poses ``(x, y, theta)`` of the object frame
@@ -39,11 +41,15 @@ from .. import validate
 from ..errors import InvalidArgument, InvalidArgumentType, MissingDependency, PokeplanError
 from ..validate import integer, number
 from ..objects import ObjectSpec
-from .base import ObjectLost
+from .base import ControlledPushResult, ObjectLost
 
-__all__ = ["WorldConfig", "PushResult", "PushWorld", "MAX_PUSH_LENGTH"]
+__all__ = ["WorldConfig", "PushResult", "PushWorld", "MAX_PUSH_LENGTH", "ControlledPushResult",
+           "MAX_CONTROLLED_DURATION", "MAX_CONTROLLED_SPEED"]
 
 MAX_PUSH_LENGTH = 1.0  # m: the longest stroke one push may make
+MAX_CONTROLLED_DURATION = 60.0  # s: the longest push under closed-loop control
+MAX_CONTROLLED_SPEED = 1.0  # m/s: a controller asking for more is a unit mistake
+_MAX_TARGET_LEAD = 0.005  # m: how far the pusher's target may run ahead of the pusher (no wind-up when blocked)
 
 
 @dataclass(frozen=True)
@@ -423,6 +429,105 @@ class PushWorld:
             raise InvalidArgument(f"a push needs finite, distinct start and end points at most "
                                   f"{MAX_PUSH_LENGTH + 0.1:g} m apart, got {a.tolist()} -> {b.tolist()}")
         return self._execute_line(before, a, (b - a) / length, length)
+
+    def push_controlled(self, start_world, controller, duration_s: float, dt: float = 1.0 / 30.0
+                        ) -> ControlledPushResult:
+        """Push under closed-loop velocity control (the :class:`~pokeplan.worlds.base.ControlledPushing`
+        extra of the World protocol).
+
+        The pusher is placed at ``start_world`` (x, y), which must be clear of the object by
+        more than the pusher's radius. Every control step of ``dt`` seconds (rounded to a whole
+        number of physics steps) ``controller(pose (3,), pusher (2,), t)`` gets the observed
+        object pose and pusher centre and returns the pusher's world-frame velocity (2,) in m/s;
+        the pusher's target moves at that velocity through the step (it never runs more than
+        5 mm ahead of the pusher, so a blocked pusher does not wind up). After ``duration_s``
+        seconds, or as soon as the object tips over or leaves the table, the pusher backs off
+        by the clearance, is parked and the object settles. Returns a
+        :class:`ControlledPushResult` with the object's and the pusher's paths.
+        """
+        p, c, cfg = self.p, self.client, self.config
+        if not callable(controller):
+            raise InvalidArgumentType(f"controller must be callable (pose, pusher, t) -> velocity, got "
+                                      f"{type(controller).__name__}")
+        duration_s = number(duration_s, "duration_s", 0.0, MAX_CONTROLLED_DURATION, low_open=True, unit="s")
+        dt = number(dt, "dt", cfg.time_step * 0.5, 1.0, unit="s")
+        try:
+            a = np.asarray(start_world, float).reshape(2)
+        except (TypeError, ValueError):
+            raise InvalidArgumentType(f"start_world must be a point (x, y) in meters, got {start_world!r:.40}") from None
+        if not np.all(np.isfinite(a)):
+            raise InvalidArgument(f"start_world must be finite, got {a.tolist()}")
+        before = self.observe()
+        local = se2.transform_points(se2.inverse(before), a[None])
+        if self.spec.contour.contains(local)[0] or self.spec.contour.boundary_distance(local)[0] <= cfg.pusher_radius:
+            raise InvalidArgument(f"start_world {a.round(4).tolist()} is within the pusher's radius of the object; "
+                                  "start the pusher clear of it")
+        sub = max(1, int(round(dt / cfg.time_step)))
+        n_ctrl = max(1, int(math.ceil(duration_s / (sub * cfg.time_step) - 1e-9)))
+        z = self._pusher_z
+        p.resetBasePositionAndOrientation(self.pusher_id, [a[0], a[1], z], [0, 0, 0, 1], physicsClientId=c)
+        p.resetBaseVelocity(self.pusher_id, [0, 0, 0], [0, 0, 0], physicsClientId=c)
+        p.changeConstraint(self.pusher_cid, [a[0], a[1], z], maxForce=cfg.pusher_max_force, physicsClientId=c)
+        target = a.copy()
+        times, poses, pushers, commands = [0.0], [before], [a.copy()], []
+        contact_steps, tipped, off, last_u = 0, False, False, np.zeros(2)
+        for k in range(n_ctrl):
+            t = k * sub * cfg.time_step
+            v = controller(poses[-1].copy(), pushers[-1].copy(), t)
+            try:
+                v = np.asarray(v, float).reshape(2)
+            except (TypeError, ValueError):
+                raise InvalidArgumentType(f"the controller must return a velocity (vx, vy) in m/s, got {v!r:.40}") \
+                    from None
+            speed = float(np.hypot(*v))
+            if not (np.all(np.isfinite(v)) and speed <= MAX_CONTROLLED_SPEED):
+                raise InvalidArgument(f"the controller returned the velocity {v.tolist()} m/s at t = {t:.3f} s; "
+                                      f"it must be finite and at most {MAX_CONTROLLED_SPEED:g} m/s")
+            commands.append(v)
+            if speed > 1e-9:
+                last_u = v / speed
+            for _ in range(sub):
+                pos = np.asarray(p.getBasePositionAndOrientation(self.pusher_id, physicsClientId=c)[0][:2])
+                target = target + v * cfg.time_step
+                lead = target - pos
+                n_lead = float(np.hypot(*lead))
+                if n_lead > _MAX_TARGET_LEAD:
+                    target = pos + lead * (_MAX_TARGET_LEAD / n_lead)
+                p.changeConstraint(self.pusher_cid, [target[0], target[1], z], maxForce=cfg.pusher_max_force,
+                                   physicsClientId=c)
+                self._step()
+                if p.getContactPoints(self.pusher_id, self.object_id, physicsClientId=c):
+                    contact_steps += 1
+            pose = self.observe()
+            pusher = np.asarray(p.getBasePositionAndOrientation(self.pusher_id, physicsClientId=c)[0][:2])
+            times.append((k + 1) * sub * cfg.time_step)
+            poses.append(pose)
+            pushers.append(pusher)
+            height, tilt = self._height_and_tilt()
+            tipped = tilt > cfg.tip_angle
+            off = not (cfg.table_x[0] <= pose[0] <= cfg.table_x[1] and cfg.table_y[0] <= pose[1] <= cfg.table_y[1]) \
+                or height < 0.0
+            if tipped or off:
+                break
+        # back off along the last motion, then park and let the object settle
+        fast = cfg.push_speed * cfg.transit_speed_factor * cfg.time_step
+        end = target.copy()
+        for k in range(1, math.ceil(cfg.clearance / fast) + 1):
+            back = end - last_u * min(k * fast, cfg.clearance)
+            p.changeConstraint(self.pusher_cid, [back[0], back[1], z], maxForce=cfg.pusher_max_force,
+                               physicsClientId=c)
+            self._step()
+        self._park_pusher()
+        settle = self._settle()
+        after = self.observe()
+        height, tilt = self._height_and_tilt()
+        tipped = tipped or tilt > cfg.tip_angle
+        off = off or not (cfg.table_x[0] <= after[0] <= cfg.table_x[1] and cfg.table_y[0] <= after[1] <= cfg.table_y[1]) \
+            or height < 0.0
+        return ControlledPushResult(
+            times=np.asarray(times), object_path=np.asarray(poses), pusher_path=np.asarray(pushers),
+            commands=np.asarray(commands).reshape(-1, 2), pose_before=before, pose_after=after,
+            contact_steps=contact_steps, tipped=bool(tipped), off_table=bool(off), settle_steps=settle)
 
     def _execute_line(self, before, start, u, length) -> PushResult:
         p, c, cfg = self.p, self.client, self.config
