@@ -28,6 +28,7 @@ import numpy as np
 from . import se2, validate
 from .errors import InvalidArgument, InvalidArgumentType, PokeplanError
 from .execute import ExecutionOptions, Executor, RunRecord, SimulatedWorld
+from .search.goal import OverhangGoal
 from .objects import ObjectSpec, load_object
 from .scene import Scene, load_scene
 
@@ -44,6 +45,8 @@ SCENE_QUERIES = {
     "u_trap": ((0.0, 0.0, 0.0), (0.3, 0.0, 0.0)),
     "clutter": ((-0.3, -0.2, 0.0), (0.3, 0.2, math.pi / 2)),
 }
+OVERHANG_TRIAL = ("+x", 0.03)  # edge and overhang (m) of the overhang trials: a 6 cm wide box, graspable
+OVERHANG_COM_MARGIN = 0.02  # m the centre of mass stays inside the edge
 SCENE_PUSH_BUDGET = 60  # the detours around obstacles take 20-35 pushes: Push-Net's 25 is for the open table
 DEFAULT_OBJECTS = ("box_uniform", "box_biased", "triangle", "hexagon", "pentagon_biased",
                    "box_biased:box_uniform", "box_corner:box_uniform")
@@ -123,7 +126,8 @@ def simulate_run(goal, start=(0.0, 0.0, 0.0), object_name: str | None = None, mo
     (noise and randomisation, seeded by ``seed``) applied to that world.
 
     Args:
-        goal, start: world poses (3,). object_name: the simulated object (default: the model's).
+        goal, start: world poses (3,); the goal may be a :class:`pokeplan.search.goal.OverhangGoal`
+            (over a workspace edge; build it for the simulated object and the scene). object_name: the simulated object (default: the model's).
         model: forward model (name, path or ForwardModel) for the Kayser policy.
         policy: "kayser" (plan, follow, replan on deviation), "grp", "pushnet" (the Push-Net greedy
             policy), "kayser_pushnet" (the Kayser planner with Push-Net ranking its candidates),
@@ -144,7 +148,9 @@ def simulate_run(goal, start=(0.0, 0.0, 0.0), object_name: str | None = None, mo
         raise InvalidArgument(f"policy must be one of {', '.join(POLICIES)}, got {policy!r:.30}")
     if task not in TASKS:
         raise InvalidArgument(f"task must be one of {', '.join(TASKS)}, got {task!r:.30}")
-    goal, start = validate.pose(goal, "goal"), validate.pose(start, "start")
+    overhang = goal if isinstance(goal, OverhangGoal) else None
+    goal = goal if overhang is not None else validate.pose(goal, "goal")
+    start = validate.pose(start, "start")
     seed = validate.seed(seed)
     for name, tol in (("success_tolerance", success_tolerance), ("plan_tolerance", plan_tolerance)):
         if tol is not None and not (isinstance(tol, (tuple, list)) and len(tol) == 2):
@@ -208,9 +214,11 @@ def simulate_run(goal, start=(0.0, 0.0, 0.0), object_name: str | None = None, mo
             ex = Executor(planner, sim.observe, sim.execute, run_options)
             return ex.run(goal, seed=seed)
         tol = success_tolerance or pt
-        region_goal = np.asarray(goal, float)
+        region_goal = np.asarray(goal.pose if overhang is not None else goal, float)
 
         def success(p):
+            if overhang is not None:
+                return bool(overhang.contains(np.asarray(p)[None])[0])
             return (math.hypot(p[0] - region_goal[0], p[1] - region_goal[1]) <= tol[0]
                     and abs(float(se2.angle_difference(p[2], region_goal[2]))) <= tol[1])
 
@@ -220,7 +228,7 @@ def simulate_run(goal, start=(0.0, 0.0, 0.0), object_name: str | None = None, mo
             reactive = PushNetPolicy(net, spec, task, seed=seed)
         else:
             reactive = GreedyReactivePolicy(spec, task, position_tolerance=min(tol[0], 0.05))
-        return run_policy(reactive, sim.observe, sim.execute, goal, success, options.max_pushes, seed)
+        return run_policy(reactive, sim.observe, sim.execute, region_goal, success, options.max_pushes, seed)
     finally:
         w.close()
 
@@ -230,12 +238,14 @@ def simulate_run(goal, start=(0.0, 0.0, 0.0), object_name: str | None = None, mo
 class Trial:
     """One benchmark trial: the same for every policy."""
 
-    task: str  # reposition | reorient | both | scene:NAME
+    task: str  # reposition | reorient | both | scene:NAME | overhang
     object: str  # NAME or NAME:MODEL
     tolerance: str  # pushnet | tight
     index: int
     start: tuple[float, float, float]
-    goal: tuple[float, float, float]
+    goal: tuple[float, float, float]  # an overhang trial: the pose the planner aims at
+    edge: str = ""  # an overhang trial: the footprint must overhang this workspace edge
+    overhang: float = 0.0  # ... by at least this much (m), the centre of mass OVERHANG_COM_MARGIN inside
 
     @property
     def key(self) -> str:
@@ -249,9 +259,19 @@ def task_goal(task: str, theta: float, dx: float, dy: float, dtheta: float) -> t
     return gx, gy, float(se2.wrap_angle(theta + (dtheta if task != "reposition" else 0.0)))
 
 
+def overhang_goal(trial: Trial, spec: ObjectSpec, scene: Scene | None = None) -> OverhangGoal:
+    """The goal of an overhang trial for the object ``spec`` (the simulated one: its true centre of mass)."""
+    return OverhangGoal.for_object(spec, trial.edge, trial.overhang, load_scene(scene).workspace,
+                                   OVERHANG_COM_MARGIN, along=trial.start[1])
+
+
 def make_trials(tasks, objects, n_trials: int, seed: int = 0, tolerances=("pushnet",), scenes=(),
-                scene_objects=("box_uniform",)) -> list[Trial]:
+                scene_objects=("box_uniform",), overhang: bool = False) -> list[Trial]:
     """Seeded trials; the goals depend on (seed, task, index) only, never on the object or policy.
+
+    ``overhang``: also, for each of ``scene_objects``, trials that push the object from
+    (0, y, theta) (y ~ U(-0.2, 0.2) m, theta ~ U(-pi, pi)) until its footprint overhangs
+    workspace edge +x by 3 cm with its centre of mass 2 cm inside (:data:`OVERHANG_TRIAL`).
 
     Scene trials use the fixed queries of the planner benchmark for each of ``scene_objects``,
     with the trial index as the planner seed.
@@ -263,7 +283,7 @@ def make_trials(tasks, objects, n_trials: int, seed: int = 0, tolerances=("pushn
     for t in _names(tolerances, "tolerances"):
         if t not in TOLERANCES:
             raise InvalidArgument(f"tolerances must be among {', '.join(TOLERANCES)}, got {t!r:.30}")
-    if not tasks and not scenes:
+    if not tasks and not scenes and not overhang:
         raise InvalidArgument("tasks and scenes are both empty: nothing to run")
     for s in scenes:
         if s not in SCENE_QUERIES:
@@ -285,6 +305,15 @@ def make_trials(tasks, objects, n_trials: int, seed: int = 0, tolerances=("pushn
         s, g = SCENE_QUERIES[name]
         for obj in scene_objects:
             out += [Trial(f"scene:{name}", obj, "pushnet", i, s, g) for i in range(n_trials)]
+    if overhang:
+        rng = np.random.default_rng([seed, 3])
+        starts = [(0.0, float(rng.uniform(-0.2, 0.2)), float(rng.uniform(-math.pi, math.pi))) for _ in range(n_trials)]
+        edge, o = OVERHANG_TRIAL
+        for obj in scene_objects:
+            spec = load_object(obj.partition(":")[0])
+            for i, st in enumerate(starts):
+                t = Trial("overhang", obj, "pushnet", i, st, (0.0, 0.0, 0.0), edge, o)
+                out.append(replace(t, goal=tuple(overhang_goal(t, spec).pose)))
     return out
 
 
@@ -314,13 +343,17 @@ def run_trial(args) -> dict:
     obj, _, model = trial.object.partition(":")
     model = model or obj
     tol = TOLERANCES[trial.tolerance]
+    goal = trial.goal
     if trial.task.startswith("scene:"):
         scene, task = load_scene(trial.task.split(":", 1)[1]), "both"
         max_pushes = max(max_pushes, SCENE_PUSH_BUDGET)
+    elif trial.task == "overhang":  # a goal location at the edge, as Omrcen et al. push to it
+        scene, task = None, "reposition"
+        goal = overhang_goal(trial, load_object(obj))
     else:
         scene, task = None, trial.task
     try:
-        rec = simulate_run(trial.goal, trial.start, obj, model, scene, policy, task, seed=trial.index,
+        rec = simulate_run(goal, trial.start, obj, model, scene, policy, task, seed=trial.index,
                            success_tolerance=_success_tolerance(task, tol),
                            plan_tolerance=_planner_tolerance(task, tol),
                            options=ExecutionOptions(max_pushes=max_pushes, adapt=adapt and policy.startswith("kayser")),
@@ -452,7 +485,12 @@ def tables(rows) -> str:
     out = []
     for (task, tol), objs in sorted(groups.items()):
         t = TOLERANCES[tol]
-        out.append(f"### {task}, tolerance ±{t[0] * 100:g} cm / ±{math.degrees(t[1]):g}°\n")
+        if task == "overhang":
+            e, o = OVERHANG_TRIAL
+            out.append(f"### overhang: the footprint at least {o * 100:g} cm over edge {e}, the centre of mass "
+                       f"at least {OVERHANG_COM_MARGIN * 100:g} cm inside\n")
+        else:
+            out.append(f"### {task}, tolerance ±{t[0] * 100:g} cm / ±{math.degrees(t[1]):g}°\n")
         out.append("| object | " + " | ".join(policies) + " |")
         out.append("| --- |" + " --- |" * len(policies))
         totals = {p: [] for p in policies}

@@ -546,6 +546,33 @@ def parse_pose(text: str, option: str):
     return (x, y, theta)
 
 
+def parse_overhang(text: str) -> tuple[str, float]:
+    """``EDGE,o`` (EDGE one of +x, -x, +y, -y; o in meters). Raises PokeplanError."""
+    from .search.goal import EDGES
+
+    parts = [p.strip() for p in str(text).split(",")]
+    if len(parts) != 2 or parts[0] not in EDGES:
+        raise PokeplanError(f"--overhang needs EDGE,o with EDGE one of {', '.join(EDGES)} and o in meters, "
+                            f"got {text!r}")
+    try:
+        o = float(parts[1])
+    except ValueError:
+        raise PokeplanError(f"--overhang needs a number of meters after the edge, got {parts[1]!r}") from None
+    return parts[0], o
+
+
+def _goal_of(goal, overhang, com_margin, spec, scene):
+    """The goal of plan / run: a pose from --goal, or an OverhangGoal from --overhang (exactly one)."""
+    if (goal is None) == (overhang is None):
+        raise PokeplanError("give exactly one of --goal x,y,theta and --overhang EDGE,o")
+    if goal is not None:
+        return parse_pose(goal, "--goal")
+    from .search.goal import OverhangGoal
+
+    edge, o = parse_overhang(overhang)
+    return OverhangGoal.for_object(spec, edge, o, scene.workspace, com_margin)
+
+
 def _plan_table(plan) -> str:
     import math
 
@@ -584,7 +611,12 @@ def _pushnet_scorer(path, model_name):
 
 
 @main.command()
-@click.option("--goal", required=True, help="Goal pose x,y,theta (m, m, rad; or e.g. 90deg).")
+@click.option("--goal", default=None, help="Goal pose x,y,theta (m, m, rad; or e.g. 90deg).")
+@click.option("--overhang", default=None,
+              help="Instead of --goal: EDGE,o — the footprint overhangs workspace edge EDGE (+x, -x, +y, -y) by "
+                   "at least o m, its centre of mass at least --com-margin inside (for grasping at the edge).")
+@click.option("--com-margin", default=0.02, show_default=True, type=float,
+              help="With --overhang: how far (m) the centre of mass stays inside the edge.")
 @click.option("--start", default="0,0,0", show_default=True, help="Start pose x,y,theta.")
 @click.option("--model", "model_name", default="box_uniform", show_default=True,
               help="Shipped model name or a .safetensors file.")
@@ -614,7 +646,7 @@ def _pushnet_scorer(path, model_name):
               help="Penalty per unit of an ensemble model's spread in the candidate score.")
 @click.option("--json", "as_json", is_flag=True, help="Print the plan as JSON.")
 @click.option("--plot", type=click.Path(dir_okay=False), default=None, help="Draw the plan and tree (PNG).")
-def plan(goal, start, model_name, scene, planner_name, time_limit, max_iterations, seed, k, optimize, optimizer,
+def plan(goal, overhang, com_margin, start, model_name, scene, planner_name, time_limit, max_iterations, seed, k, optimize, optimizer,
          optimize_iterations, travel_weight, position_tolerance, orientation_tolerance, scorer, pushnet_path, risk,
          as_json, plot):
     """Plan a collision-free sequence of pushes from --start to --goal."""
@@ -623,7 +655,6 @@ def plan(goal, start, model_name, scene, planner_name, time_limit, max_iteration
 
     from .plots import check_plot_path
 
-    goal_pose = parse_pose(goal, "--goal")
     start_pose = parse_pose(start, "--start")
     if plot:
         check_plot_path(plot, [p for p in (model_name, scene, pushnet_path) if p and Path(p).is_file()], "--plot")
@@ -641,6 +672,7 @@ def plan(goal, start, model_name, scene, planner_name, time_limit, max_iteration
                       position_tolerance=position_tolerance, orientation_tolerance=orientation_tolerance, risk=risk,
                       optimize=optimize, optimizer=optimizer, optimize_iterations=optimize_iterations,
                       travel_weight=travel_weight, **extra)
+    goal_pose = _goal_of(goal, overhang, com_margin, planner.spec, sc)
     result = planner.plan(start_pose, goal_pose, time_limit=time_limit, seed=seed)
     if plot:
         from .plots import plot_plan
@@ -657,7 +689,12 @@ def plan(goal, start, model_name, scene, planner_name, time_limit, max_iteration
 
 # --- closed loop and benchmark ---------------------------------------------------------
 @main.command("run")
-@click.option("--goal", required=True, help="Goal pose x,y,theta (m, m, rad; or e.g. 90deg).")
+@click.option("--goal", default=None, help="Goal pose x,y,theta (m, m, rad; or e.g. 90deg).")
+@click.option("--overhang", default=None,
+              help="Instead of --goal: EDGE,o — the footprint overhangs workspace edge EDGE (+x, -x, +y, -y) by "
+                   "at least o m, its centre of mass at least --com-margin inside (for grasping at the edge).")
+@click.option("--com-margin", default=0.02, show_default=True, type=float,
+              help="With --overhang: how far (m) the centre of mass stays inside the edge.")
 @click.option("--start", default="0,0,0", show_default=True, help="Start pose x,y,theta.")
 @click.option("--object", "object_name", default=None, help="Simulated object [default: the model's].")
 @click.option("--model", "model_name", default="box_uniform", show_default=True, help="Model name or file.")
@@ -688,7 +725,7 @@ def plan(goal, start, model_name, scene, planner_name, time_limit, max_iteration
                                       "improves (replans stay fast first solutions with 'first').")
 @click.option("--optimize-time-limit", default=2.0, show_default=True, type=float,
               help="Seconds an optimised plan may take.")
-def run_cmd(goal, start, object_name, model_name, scene, policy, scorer, pushnet_path, seed, max_pushes,
+def run_cmd(goal, overhang, com_margin, start, object_name, model_name, scene, policy, scorer, pushnet_path, seed, max_pushes,
             position_threshold, orientation_threshold, position_tolerance, orientation_tolerance, plan_time_limit,
             as_json, plot, gui, record, world, noise, randomize, adapt, risk, optimize, optimize_time_limit):
     """Push the object to --goal in closed loop (plan, follow, replan on deviation), in PyBullet or any --world."""
@@ -699,8 +736,9 @@ def run_cmd(goal, start, object_name, model_name, scene, policy, scorer, pushnet
     from .plots import check_plot_path
     from .scene import load_scene
 
-    goal_pose, start_pose = parse_pose(goal, "--goal"), parse_pose(start, "--start")
+    start_pose = parse_pose(start, "--start")
     sc = load_scene(scene)
+    goal_pose = _goal_of(goal, overhang, com_margin, simulated_object(object_name, model_name), sc)
     options = ExecutionOptions(position_threshold=position_threshold, orientation_threshold=orientation_threshold,
                                max_pushes=max_pushes, plan_time_limit=plan_time_limit,
                                adapt=adapt and policy == "kayser",
@@ -754,6 +792,9 @@ def run_cmd(goal, start, object_name, model_name, scene, policy, scorer, pushnet
 @click.option("--scenes", default="", help="Obstacle scenes too: wall_gap,u_trap,clutter.")
 @click.option("--scene-objects", default="box_uniform", show_default=True, help="Objects for the scene trials.")
 @click.option("--tight", is_flag=True, help="Also score at the tight tolerance (±1 cm, ±5°).")
+@click.option("--overhang", "overhang_trials", is_flag=True,
+              help="Also push each --scene-objects object over workspace edge +x by 3 cm, centre of mass 2 cm "
+                   "inside (to grasp it there).")
 @click.option("--seed", default=0, show_default=True, type=int)
 @click.option("--workers", default=2, show_default=True, type=int)
 @click.option("--out", type=click.Path(file_okay=False), default="results", show_default=True,
@@ -768,8 +809,8 @@ def run_cmd(goal, start, object_name, model_name, scene, policy, scorer, pushnet
 @_world_option
 @_adapt_option
 @click.option("--json", "as_json", is_flag=True, help="Print all rows as JSON.")
-def bench(tasks, objects, policies, pushnet_path, n_trials, scenes, scene_objects, tight, seed, workers, out, quick,
-          world, noise, randomize, protocol, repeats, models_dir, adapt, as_json):
+def bench(tasks, objects, policies, pushnet_path, n_trials, scenes, scene_objects, tight, overhang_trials, seed, workers,
+          out, quick, world, noise, randomize, protocol, repeats, models_dir, adapt, as_json):
     """Push-Net's protocol (Tables I-III) for the Kayser planner and GRP, in PyBullet or any --world."""
     from tqdm import tqdm
 
@@ -792,7 +833,7 @@ def bench(tasks, objects, policies, pushnet_path, n_trials, scenes, scene_object
                                        pushnet_path, Path(out), as_json, workers, adapt)
     tols = ("pushnet", "tight") if tight else ("pushnet",)
     trial_list = bm.make_trials(task_list, obj_list, n_trials, seed, tols, scene_list,
-                                [o for o in scene_objects.split(",") if o])
+                                [o for o in scene_objects.split(",") if o], overhang=overhang_trials)
     bm.check_run_args(policy_list, workers, pushnet=pushnet_path)
     if pushnet_path:
         from . import pushnet as pn

@@ -21,7 +21,7 @@ import math
 import numpy as np
 
 from . import se2
-from .errors import MissingDependency
+from .errors import InvalidArgument, MissingDependency
 from .objects import ObjectSpec
 from .scene import Obstacle, Scene
 
@@ -62,12 +62,22 @@ class CollisionChecker:
         spec: the object (its contour is the footprint).
         pusher_radius, clearance: as in :class:`pokeplan.worlds.WorldConfig` (m).
         step_translation, step_rotation: interpolation resolution for pushes.
+        open_edge: a workspace side ("+x", "-x", "+y", "-y") that is not a wall for the
+            object's footprint (the table's edge an object is pushed over: its footprint may
+            overhang it); the object's centre of mass must then stay ``com_margin`` (m) inside
+            it. The pusher always stays inside the workspace.
 
     The FCL objects are built once here; checks only move them.
     """
 
     def __init__(self, scene: Scene, spec: ObjectSpec, pusher_radius: float = 0.01, clearance: float = 0.005,
-                 step_translation: float = 0.005, step_rotation: float = 0.05):
+                 step_translation: float = 0.005, step_rotation: float = 0.05, open_edge: str | None = None,
+                 com_margin: float = 0.02):
+        from .search.goal import EDGES
+
+        if open_edge is not None and open_edge not in EDGES:
+            raise InvalidArgument(f"open_edge must be one of {', '.join(EDGES)} or None, got {open_edge!r:.20}")
+        self.open_edge, self.com_margin = open_edge, float(com_margin)
         fcl = _fcl()
         self._fcl = fcl
         self.scene = scene
@@ -166,10 +176,23 @@ class CollisionChecker:
                 return o.name
         return None
 
-    def in_workspace(self, poses) -> np.ndarray:
-        """True where the whole footprint at poses (N, 3) lies inside the workspace."""
-        pts = se2.transform_points(np.atleast_2d(poses), self._vertices)  # (N, M, 2)
-        return np.all(self.scene.contains(pts), axis=-1)
+    def in_workspace(self, poses, com_margin: float | None = None) -> np.ndarray:
+        """True where the whole footprint at poses (N, 3) lies inside the workspace (with an
+        ``open_edge``: inside it but for that side, and the centre of mass ``com_margin`` inside it;
+        the argument overrides the checker's margin)."""
+        poses = np.atleast_2d(poses)
+        pts = se2.transform_points(poses, self._vertices)  # (N, M, 2)
+        if self.open_edge is None:
+            return np.all(self.scene.contains(pts), axis=-1)
+        x0, x1, y0, y1 = self.scene.workspace
+        lo, hi = np.array([x0, y0]), np.array([x1, y1])
+        k, sign = (0 if self.open_edge[1] == "x" else 1), (1.0 if self.open_edge[0] == "+" else -1.0)
+        edge = (hi if sign > 0 else lo)[k]
+        (hi if sign > 0 else lo)[k] = sign * np.inf  # the open side bounds nothing
+        inside = np.all((pts >= lo) & (pts <= hi), axis=(-1, -2))
+        com = se2.transform_points(poses, np.asarray([self.spec.com_offset], float))[:, 0]  # (N, 2)
+        margin = self.com_margin if com_margin is None else com_margin
+        return inside & (sign * (edge - com[:, k]) >= margin)
 
     def _place_object(self, pose):
         self._object.setTransform(_transform(self._fcl, pose[0], pose[1], pose[2]))

@@ -32,7 +32,7 @@ from . import se2
 from .errors import InvalidArgument, InvalidArgumentType
 from .adapt import AdaptOptions, OnlineAdapter
 from .objects import ObjectSpec, Push
-from .planner import GoalRegion, Plan, Planner, PlanningError
+from .planner import GoalRegion, OverhangGoal, Plan, Planner, PlanningError
 from . import validate
 from .validate import integer, number
 from .worlds import ObjectLost, check_world
@@ -193,7 +193,8 @@ class Executor:
         return self.spec.push_at(pose, control, o.pusher_radius, o.clearance)
 
     def run(self, goal, seed: int = 0) -> RunRecord:
-        """Push the object to ``goal`` (3,); see :class:`RunRecord` for what comes back.
+        """Push the object to ``goal`` (a pose (3,), or an :class:`OverhangGoal` from
+        ``planner.overhang_goal(edge, overhang)``); see :class:`RunRecord` for what comes back.
 
         With ``options.adapt`` the planner plans with the adapted model during the run
         and gets its own model back at the end, whatever happens."""
@@ -207,9 +208,12 @@ class Executor:
     def _run(self, goal, seed: int, adapter) -> RunRecord:
         opt = self.options
         t0 = time.perf_counter()
-        goal = validate.pose(goal, "goal")
         seed = validate.seed(seed)
-        region = GoalRegion(tuple(goal), *self.goal_tolerances)
+        if isinstance(goal, OverhangGoal):  # the plans aim at the goal itself; success is being in it
+            region, target, goal = goal, goal, np.asarray(goal.pose, float)
+        else:
+            goal = validate.pose(goal, "goal")
+            region, target = GoalRegion(tuple(goal), *self.goal_tolerances), goal
         start = self.observe()
         pose = start
         steps: list[Step] = []
@@ -228,7 +232,7 @@ class Executor:
                 optimize = self.planner.options.optimize
             limit = min(opt.plan_time_limit, opt.optimize_time_limit) if optimize else opt.plan_time_limit
             try:
-                p = self.planner.plan(at, goal, time_limit=limit,
+                p = self.planner.plan(at, target, time_limit=limit,
                                       seed=(seed + len(plans)) % (validate.MAX_SEED + 1),
                                       start_may_touch=bool(plans),  # after a push the object may rest on a wall
                                       previous_push=steps[-1].push if steps else None, optimize=optimize)

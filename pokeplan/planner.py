@@ -37,12 +37,12 @@ from .errors import InvalidArgument, InvalidArgumentType, MissingDependency
 from .model import load_model
 from .objects import ObjectSpec
 from .scene import Scene, load_scene
-from .search import GoalRegion, PlannerOptions, PlanningError, SearchProblem, plan_cost, solve
+from .search import GoalRegion, OverhangGoal, PlannerOptions, PlanningError, SearchProblem, plan_cost, solve
 from .search.cost import PlanCost
 from .search.problem import MAX_K
 from .validate import number
 
-__all__ = ["GoalRegion", "PlannerOptions", "Plan", "Planner", "PlanningError", "STOCK_PLANNERS", "PLANNERS",
+__all__ = ["GoalRegion", "OverhangGoal", "PlannerOptions", "Plan", "Planner", "PlanningError", "STOCK_PLANNERS", "PLANNERS",
            "MAX_K"]
 
 STOCK_PLANNERS = ("rrt", "kpiece", "est")
@@ -96,6 +96,8 @@ class Plan:
     ``first_solution_pushes`` / ``first_solution_time_s``: the Kayser search's
     first solution, before shortening and optimising (-1 / NaN: none, or a
     stock planner). ``optimized``: the anytime optimiser ran on this plan.
+    ``goal_spec``: a goal other than a pose region (an overhang goal's
+    ``to_dict()``); ``goal`` is then the pose the search aimed at.
     """
 
     status: str
@@ -118,6 +120,7 @@ class Plan:
     first_solution_pushes: int = -1
     first_solution_time_s: float = math.nan
     optimized: bool = False
+    goal_spec: dict | None = None
 
     @property
     def num_pushes(self) -> int:
@@ -148,6 +151,7 @@ class Plan:
             "goal_distance": self.goal_distance,
             "cost": None if self.cost is None else self.cost.to_dict(),
             "optimized": self.optimized,
+            "goal_spec": self.goal_spec,
             "first_solution": {"pushes": self.first_solution_pushes,
                                "time_s": None if math.isnan(self.first_solution_time_s)
                                else self.first_solution_time_s},
@@ -171,7 +175,8 @@ def _build_plan(problem: SearchProblem, poses, controls, status, elapsed, tree_s
                 float(elapsed), int(len(tree_states)), int(seed), name, gd,
                 np.asarray(tree_states, float), np.asarray(tree_parents, int),
                 plan_cost(problem, poses, controls), int(first_pushes), float(first_time),
-                bool(problem.options.optimize and name == "kayser"))
+                bool(problem.options.optimize and name == "kayser"),
+                problem.goal.to_dict() if hasattr(problem.goal, "to_dict") else None)
 
 
 def _make_kayser_class(ob, oc):
@@ -278,17 +283,40 @@ class Planner:
                                          self.options.pusher_radius, self.options.clearance)
                         if self.options.obstacle_margin > 0 and self.scene.obstacles else self.exact_checker)
         self._bounds_cache: dict = {}
+        self._edge_checkers: dict = {}
 
-    def check_pose(self, pose, what: str):
+    def check_pose(self, pose, what: str, checker: CollisionChecker | None = None):
         """Raise PlanningError if the object cannot be at ``pose``; ``what`` names it (start, goal)."""
         pose = validate.pose(pose, what)
-        why = self.exact_checker.why_invalid(pose)
+        why = (checker or self.exact_checker).why_invalid(pose)
         if why:
             raise PlanningError(f"the {what} pose ({pose[0]:+.3f}, {pose[1]:+.3f}, {pose[2]:+.3f}) is invalid: {why}")
 
+    def overhang_goal(self, edge: str, overhang: float, com_margin: float = 0.02, along: float = 0.0) -> OverhangGoal:
+        """The goal "the footprint overhangs workspace edge ``edge`` ("+x", "-x", "+y", "-y") by at
+        least ``overhang`` m, the centre of mass ``com_margin`` m inside it" for this planner's
+        object and scene; ``along`` (m, world) places its representative pose along the edge."""
+        return OverhangGoal.for_object(self.spec, edge, overhang, self.scene.workspace, com_margin, along)
+
+    def _checkers(self, goal):
+        """(exact, planning) collision checkers for a goal: an overhang goal opens its edge."""
+        if not isinstance(goal, OverhangGoal):
+            return self.exact_checker, self.checker
+        key = (goal.edge, goal.com_margin)
+        if key not in self._edge_checkers:
+            o = self.options
+            exact = CollisionChecker(self.scene, self.spec, o.pusher_radius, o.clearance, open_edge=goal.edge,
+                                     com_margin=goal.com_margin)
+            planning = (CollisionChecker(self.scene.inflated(o.obstacle_margin), self.spec, o.pusher_radius,
+                                         o.clearance, open_edge=goal.edge, com_margin=goal.com_margin)
+                        if o.obstacle_margin > 0 and self.scene.obstacles else exact)
+            self._edge_checkers[key] = (exact, planning)
+        return self._edge_checkers[key]
+
     def plan(self, start, goal, time_limit: float = 5.0, seed: int = 0, start_may_touch: bool = False,
              previous_push=None, optimize: bool | None = None) -> Plan:
-        """Plan from ``start`` to ``goal`` (poses (3,), world frame).
+        """Plan from ``start`` to ``goal`` (poses (3,), world frame; or an :class:`OverhangGoal`,
+        see :meth:`overhang_goal`).
 
         The Kayser planner searches until its first exact solution, then (with
         ``shortcut``) shortens it with greedy goal-directed branches, within
@@ -321,16 +349,31 @@ class Planner:
         time_limit = number(time_limit, "time_limit", 0.0, low_open=True, allow_inf=budget, unit="s")
         seed = validate.seed(seed)
         start = validate.pose(start, "start")
-        goal = validate.pose(goal, "goal")
+        if isinstance(goal, OverhangGoal):
+            v = self.spec.contour.vertices
+            if goal.vertices.shape != v.shape or not np.allclose(goal.vertices, v, atol=1e-6):
+                raise PlanningError("the overhang goal was made for another footprint; build it with "
+                                    "planner.overhang_goal(edge, overhang)")
+            if tuple(goal.workspace) != tuple(self.scene.workspace):
+                raise PlanningError("the overhang goal was made for another workspace; build it with "
+                                    "planner.overhang_goal(edge, overhang)")
+        else:
+            goal = validate.pose(goal, "goal")
+        exact, checker = self._checkers(goal)
         if previous_push is not None and not hasattr(previous_push, "end_world"):
             raise InvalidArgumentType(f"previous_push must be a pokeplan.objects.Push, got "
                                       f"{type(previous_push).__name__}")
         touching_allowed = start_may_touch and self.planner_name == "kayser"
-        if not (touching_allowed and bool(self.exact_checker.in_workspace(start)[0])):
-            self.check_pose(start, "start")
-        self.check_pose(goal, "goal")
-        region = GoalRegion(tuple(goal), o.position_tolerance, o.orientation_tolerance)
-        problem = SearchProblem(self.model, self.spec, self.checker, start, region, o,
+        # after a push the object may rest on a wall, or (an overhang goal) with its centre of mass
+        # nearer the open edge than the margin but still on the table: the first push must fix that
+        if not (touching_allowed and bool(exact.in_workspace(start, com_margin=0.0)[0])):
+            self.check_pose(start, "start", exact)
+        if isinstance(goal, OverhangGoal):
+            region = goal
+        else:
+            self.check_pose(goal, "goal")
+            region = GoalRegion(tuple(goal), o.position_tolerance, o.orientation_tolerance)
+        problem = SearchProblem(self.model, self.spec, checker, start, region, o,
                                 previous_push=previous_push, start_may_touch=touching_allowed)
         ob, oc, ou = _ompl()
         t0 = time.perf_counter()
@@ -360,7 +403,7 @@ class Planner:
             cb.setHigh(i, float(hi))
         cspace.setBounds(cb)
         si = oc.SpaceInformation(space, cspace)
-        checker = self.checker
+        checker = problem.checker
 
         def valid(state):
             x, y, yaw = state.getX(), state.getY(), state.getYaw()
@@ -420,11 +463,11 @@ class Planner:
             self._bounds_cache[key] = (r.translation, r.rotation)
         reach = self._bounds_cache[key]
         field = None
-        if self.checker.scene.obstacles:
+        if problem.checker.scene.obstacles and isinstance(problem.goal, GoalRegion):
             key = ("field", *np.round(problem.goal_pose[:2], 6))
             if key not in self._bounds_cache:
                 self._bounds_cache = {k: v for k, v in self._bounds_cache.items() if k[0] != "field"}
-                self._bounds_cache[key] = DistanceField(self.checker.scene, problem.goal_pose[:2],
+                self._bounds_cache[key] = DistanceField(problem.checker.scene, problem.goal_pose[:2],
                                                         inscribed_radius(self.spec.contour))
             field = self._bounds_cache[key]
         return reach, PushesToGo(problem.goal, *reach, distance=field)

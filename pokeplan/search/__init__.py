@@ -1,7 +1,8 @@
 """The push search core, apart from OMPL: NumPy classes that plan pushes with a forward model.
 
 Modules, in the order a search uses them:
-    problem    the query (GoalRegion, PlannerOptions) and SearchProblem (model, object, checks)
+    goal       the goals a plan may end in: GoalRegion (a pose), OverhangGoal (over a table edge)
+    problem    the query (PlannerOptions) and SearchProblem (model, object, checks, goal)
     tree       the tree of poses, parents, pushes and costs; nearest-neighbour queries
     extend     Extender: k model-scored candidate pushes per extension
     cost       PlanCost: pushes + travel_weight * pusher travel (+ clearance)
@@ -14,9 +15,10 @@ Modules, in the order a search uses them:
 
 from .cost import PlanCost, plan_cost
 from .extend import Extender
-from .problem import MAX_K, OPTIMIZERS, GoalRegion, PlannerOptions, PlanningError, Scorer, SearchProblem
+from .goal import EDGES, Goal, GoalRegion, OverhangGoal
+from .problem import MAX_K, OPTIMIZERS, PlannerOptions, PlanningError, Scorer, SearchProblem
 from .solve import SearchResult, solve
 from .tree import Tree
 
-__all__ = ["PlanCost", "plan_cost", "Extender", "GoalRegion", "PlannerOptions", "PlanningError", "Scorer",
+__all__ = ["PlanCost", "plan_cost", "Extender", "EDGES", "Goal", "GoalRegion", "OverhangGoal", "PlannerOptions", "PlanningError", "Scorer",
            "SearchProblem", "SearchResult", "solve", "Tree", "MAX_K", "OPTIMIZERS"]

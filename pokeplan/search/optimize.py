@@ -52,12 +52,10 @@ class PushesToGo:
     def fraction(self, poses):
         """(translation pushes, rotation pushes), both (N,) real-valued lower bounds."""
         p = np.atleast_2d(poses)
-        g = self.goal_pose
-        dp = (np.hypot(p[:, 0] - g[0], p[:, 1] - g[1]) if self.distance is None
-              else self.distance(p[:, :2]))
-        da = np.abs(se2.angle_difference(p[:, 2], g[2]))
-        return (np.maximum(dp - self.goal.position_tolerance, 0.0) / self.translation,
-                np.maximum(da - self.goal.orientation_tolerance, 0.0) / self.rotation)
+        dp, da = self.goal.shortfall(p)
+        if self.distance is not None:  # the free path around obstacles, for a pose goal
+            dp = np.maximum(self.distance(p[:, :2]) - self.goal.position_tolerance, 0.0)
+        return dp / self.translation, da / self.rotation
 
     def __call__(self, poses) -> np.ndarray:
         a, b = self.fraction(poses)

@@ -15,12 +15,14 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from .. import se2, validate
+from .. import se2
 from ..errors import InvalidArgument, InvalidArgumentType, PokeplanError
 from ..objects import ObjectSpec, PushBounds
 from ..validate import integer, number
+from .goal import Goal, GoalRegion, OverhangGoal
 
-__all__ = ["GoalRegion", "PlannerOptions", "PlanningError", "Scorer", "SearchProblem", "MAX_K", "OPTIMIZERS"]
+__all__ = ["Goal", "GoalRegion", "OverhangGoal", "PlannerOptions", "PlanningError", "Scorer", "SearchProblem",
+           "MAX_K", "OPTIMIZERS"]
 
 MAX_K = 4096  # candidate pushes per extension
 MAX_ITERATIONS = 100_000_000
@@ -56,37 +58,6 @@ def scores_of(scorer: Scorer, pose, target, controls) -> np.ndarray:
         raise PlanningError(f"the scorer's rank() must return {k} finite numbers (one per candidate), got shape "
                             f"{s.shape}")
     return s
-
-
-# --- goal ---------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class GoalRegion:
-    """Poses within ``position_tolerance`` (m) and ``orientation_tolerance`` (rad) of ``pose``."""
-
-    pose: tuple[float, float, float]
-    position_tolerance: float = 0.02
-    orientation_tolerance: float = 0.1
-
-    def __post_init__(self):
-        object.__setattr__(self, "pose", tuple(validate.pose(self.pose, "goal")))
-        number(self.position_tolerance, "position_tolerance", 0.0, 1.0, low_open=True, unit="m")
-        number(self.orientation_tolerance, "orientation_tolerance", 0.0, math.pi, low_open=True, unit="rad")
-
-    def errors(self, poses):
-        """Position (m) and orientation (rad) errors of poses (N, 3)."""
-        p = np.atleast_2d(poses)
-        g = np.asarray(self.pose, float)
-        return np.hypot(p[:, 0] - g[0], p[:, 1] - g[1]), np.abs(se2.angle_difference(p[:, 2], g[2]))
-
-    def contains(self, poses):
-        dp, da = self.errors(poses)
-        return (dp <= self.position_tolerance) & (da <= self.orientation_tolerance)
-
-    def distance(self, poses, orientation_weight: float):
-        """How far outside the region: excess position + weight * excess angle (0 inside)."""
-        dp, da = self.errors(poses)
-        return (np.maximum(dp - self.position_tolerance, 0.0)
-                + orientation_weight * np.maximum(da - self.orientation_tolerance, 0.0))
 
 
 # --- options and result ----------------------------------------------------------------------------
@@ -208,7 +179,7 @@ class SearchProblem:
     to the first pre-push point is costed like any other.
     """
 
-    def __init__(self, model, spec: ObjectSpec, checker, start, goal: GoalRegion, options: PlannerOptions,
+    def __init__(self, model, spec: ObjectSpec, checker, start, goal: Goal, options: PlannerOptions,
                  previous_push=None, start_may_touch: bool = False):
         self.model, self.spec, self.checker, self.goal, self.options = model, spec, checker, goal, options
         self.start = np.asarray(start, float)
