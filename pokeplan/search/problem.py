@@ -98,7 +98,8 @@ class PlannerOptions:
     selection within ``selection_radius``, one node per witness ball of
     ``witness_radius``, branch and bound on a lower bound of the pushes to go),
     "beam" (beam searches guided by that bound, widening until the budget ends)
-    or "all" (the beams, each better plan shortcut, then SST).
+    or "all" (the beams, each better plan shortcut, then SST). The beam ranks by
+    the bound, not by ``scorer`` or ``risk`` (they rank the other extensions).
 
     Costs (:class:`pokeplan.search.cost.PlanCost`): one per push, plus
     ``travel_weight`` per meter the pusher travels between pushes (end of one
