@@ -184,3 +184,17 @@ def test_the_search_core_runs_without_ompl():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.startswith("ok")
+
+
+def test_a_contact_prior_draws_the_candidates_contacts():
+    from pokeplan.errors import InvalidArgument
+    from pokeplan.planner import Planner
+    from pokeplan.search import ContactPrior
+
+    prior = ContactPrior.from_function(lambda s: ((s > 0.25) & (s < 0.5)).astype(float), cells=64)
+    s = prior.sample(np.random.default_rng(0), 5000)
+    assert np.all((s >= 0.25) & (s < 0.5)) and abs(np.mean(s) - 0.375) < 0.01
+    plan = Planner("box_uniform", contact_prior=prior).plan((0, 0, 0), (0.2, 0.1, 0.3), seed=0)
+    assert plan.success and np.all((plan.controls[:, 0] >= 0.25) & (plan.controls[:, 0] < 0.5))
+    with pytest.raises(InvalidArgument, match="contact prior weights"):
+        ContactPrior([0.0, 0.0])

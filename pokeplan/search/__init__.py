@@ -16,9 +16,9 @@ Modules, in the order a search uses them:
 from .cost import PlanCost, plan_cost
 from .extend import Extender
 from .goal import EDGES, Goal, GoalRegion, OverhangGoal
-from .problem import MAX_K, OPTIMIZERS, PlannerOptions, PlanningError, Scorer, SearchProblem
+from .problem import MAX_K, OPTIMIZERS, ContactPrior, PlannerOptions, PlanningError, Scorer, SearchProblem
 from .solve import SearchResult, solve
 from .tree import Tree
 
-__all__ = ["PlanCost", "plan_cost", "Extender", "EDGES", "Goal", "GoalRegion", "OverhangGoal", "PlannerOptions", "PlanningError", "Scorer",
+__all__ = ["ContactPrior", "PlanCost", "plan_cost", "Extender", "EDGES", "Goal", "GoalRegion", "OverhangGoal", "PlannerOptions", "PlanningError", "Scorer",
            "SearchProblem", "SearchResult", "solve", "Tree", "MAX_K", "OPTIMIZERS"]

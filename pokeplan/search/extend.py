@@ -37,10 +37,13 @@ class Extender:
         self.attempts = 0
 
     def candidates(self, n: int | None = None) -> np.ndarray:
-        """(n, 3) uniform random pushes within the bounds (default n = k)."""
+        """(n, 3) uniform random pushes within the bounds (default n = k); the contacts s from the
+        options' ``contact_prior`` when there is one."""
         o = self.problem.options
         low, high = o.bounds.low, o.bounds.high
         cand = low + (high - low) * self.rng.random((o.k if n is None else n, 3))
+        if o.contact_prior is not None:
+            cand[:, 0] = o.contact_prior.sample(self.rng, len(cand))
         cand[:, 0] = np.minimum(cand[:, 0], _S_MAX)
         return cand
 

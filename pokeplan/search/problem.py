@@ -21,7 +21,7 @@ from ..objects import ObjectSpec, PushBounds
 from ..validate import integer, number
 from .goal import Goal, GoalRegion, OverhangGoal
 
-__all__ = ["Goal", "GoalRegion", "OverhangGoal", "PlannerOptions", "PlanningError", "Scorer", "SearchProblem",
+__all__ = ["ContactPrior", "Goal", "GoalRegion", "OverhangGoal", "PlannerOptions", "PlanningError", "Scorer", "SearchProblem",
            "MAX_K", "OPTIMIZERS"]
 
 MAX_K = 4096  # candidate pushes per extension
@@ -60,6 +60,34 @@ def scores_of(scorer: Scorer, pose, target, controls) -> np.ndarray:
     return s
 
 
+class ContactPrior:
+    """A distribution of candidate contacts over the contour parameter s in [0, 1).
+
+    ``weights`` (M,) >= 0 over M equal cells of s (cell i covers [i/M, (i+1)/M)); a draw picks a
+    cell by weight and a uniform s inside it. ``name`` says where the weights came from.
+    """
+
+    def __init__(self, weights, name: str = "prior"):
+        w = np.asarray(weights, float).ravel()
+        if len(w) < 1 or not np.all(np.isfinite(w)) or np.any(w < 0) or w.sum() <= 0:
+            raise InvalidArgument("contact prior weights must be finite, non-negative and not all zero")
+        self.weights = w / w.sum()
+        self.name = str(name)
+        self._cdf = np.cumsum(self.weights)
+
+    @classmethod
+    def from_function(cls, weight_of_s, cells: int = 256, name: str = "prior") -> "ContactPrior":
+        """Weights from ``weight_of_s(s (cells,)) -> (cells,)`` at the cells' centres."""
+        s = (np.arange(cells) + 0.5) / cells
+        return cls(weight_of_s(s), name)
+
+    def sample(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        """(n,) contact parameters s in [0, 1)."""
+        m = len(self.weights)
+        cell = np.minimum(np.searchsorted(self._cdf, rng.random(n) * self._cdf[-1], side="right"), m - 1)
+        return np.minimum((cell + rng.random(n)) / m, np.nextafter(1.0, 0.0))
+
+
 # --- options and result ----------------------------------------------------------------------------
 @dataclass(frozen=True)
 class PlannerOptions:
@@ -88,6 +116,10 @@ class PlannerOptions:
     planner (the stock planners score no candidates: refused) and an ensemble or
     residual model with two or more networks (one network has no spread, so it
     changes nothing there).
+
+    contact_prior: a :class:`ContactPrior` the candidate contacts are drawn from
+    (e.g. Hermans et al.'s predicted push stability); None draws them uniformly
+    along the perimeter.
 
     Optimising (the search core's :mod:`pokeplan.search.optimize`): with
     ``optimize`` the planner keeps improving the plan after its first solution
@@ -123,6 +155,7 @@ class PlannerOptions:
     obstacle_margin: float = 0.005
     shortcut: bool = True
     risk: float = 0.0
+    contact_prior: object = field(default=None, compare=False, repr=False)
     optimize: bool = False
     optimizer: str = "all"
     optimize_iterations: int | None = None
@@ -165,6 +198,8 @@ class PlannerOptions:
                 raise InvalidArgumentType(f"{name} must be True or False, got {getattr(self, name)!r:.20}")
         if not isinstance(self.shortcut, bool):
             raise InvalidArgumentType(f"shortcut must be True or False, got {self.shortcut!r:.20}")
+        if self.contact_prior is not None and not isinstance(self.contact_prior, ContactPrior):
+            raise InvalidArgumentType(f"contact_prior must be a ContactPrior, got {type(self.contact_prior).__name__}")
         if self.scorer is not None and not isinstance(self.scorer, Scorer):
             raise InvalidArgumentType("scorer must have a method rank(pose, target, controls) -> scores")
 
