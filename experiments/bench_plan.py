@@ -6,6 +6,8 @@ Usage:
         [--per-scene 5] [--model box_uniform] [--workers 2] [--json results/bench_plan.json]
         [--optimize all,beam,...] [--query-seed 0]
 
+A planner label ``kayser@hermans`` draws the candidate contacts from Hermans et al.'s
+push-stability prior (``PlannerOptions.contact_prior``).
 ``--optimize`` adds one Kayser row per optimizer (``kayser+beam`` ...) run with
 ``PlannerOptions(optimize=True)``: the time limit is its budget. Every row also
 reports the median pushes, the median of pushes / lower bound (the bound of
@@ -63,8 +65,15 @@ def run_one(args):
     from pokeplan.scene import load_scene
 
     scene = None if scene_name == "free" else load_scene(scene_name)
-    planner_name, _, optimizer = label.partition("+")
+    label_planner, _, prior = label.partition("@")  # kayser@hermans: candidate contacts from a prior
+    planner_name, _, optimizer = label_planner.partition("+")
     extra = {"optimize": True, "optimizer": optimizer} if optimizer else {}
+    if prior == "hermans":
+        from pokeplan.hermans import search_prior
+        from pokeplan.model import load_model
+        from pokeplan.objects import ObjectSpec
+
+        extra["contact_prior"] = search_prior(ObjectSpec.from_dict(load_model(model).object_spec))
     planner = Planner(model, scene, planner=planner_name, shortcut=shortcut, **extra)
     t0 = time.perf_counter()
     plan = planner.plan(start, goal, time_limit=time_limit, seed=seed)

@@ -20,8 +20,10 @@ from pathlib import Path
 
 from pokeplan.dataset import Dataset
 from pokeplan.explore import explore
-from pokeplan.model import ForwardModel, ModelConfig, fit, search
+from pokeplan.model import BASELINE_MODELS, ForwardModel, ModelConfig, fit, search
 from pokeplan.objects import load_object
+
+RESULTS = Path(__file__).resolve().parent / "results"
 
 
 def row(name, m):
@@ -104,7 +106,10 @@ def main():
         "3.0 mm and 0.042 rad (SE(2) 0.024) for the box.",
         f"This file was last written at commit {commit}.",
         "",
-        *(section(p) for p in sorted(models_dir.glob("*.safetensors"))),
+        *(section(p) for p in sorted(models_dir.glob("*.safetensors")) if p.stem not in BASELINE_MODELS),
+        # the baselines' own models: their sections come from the scripts that made them
+        *((RESULTS / name / "README_rows.md").read_text() for name in sorted(BASELINE_MODELS)
+          if (models_dir / f"{name}.safetensors").is_file() and (RESULTS / name / "README_rows.md").is_file()),
     ])
     (models_dir / "README.md").write_text(text)
     print(text)

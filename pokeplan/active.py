@@ -78,7 +78,7 @@ import numpy as np
 from . import validate
 from .errors import InvalidArgument, InvalidArgumentType, PokeplanError
 from .explore import ExploreConfig, sample_push
-from .model import MIN_SAMPLES, ModelConfig, is_model, names_a_file
+from .model import MIN_SAMPLES, ModelConfig, is_model, names_a_file, shipped_model_names
 
 __all__ = ["ActiveOptions", "ActiveModel", "ActiveChooser", "resolve_model", "disagreement", "local_penalty",
            "ACTIVE_KINDS", "MAX_CANDIDATES", "MIN_SCALE_SAMPLES"]
@@ -161,7 +161,7 @@ def resolve_model(options: ActiveOptions, spec) -> ActiveModel:
         return ActiveModel(None, options.model, options.members, ModelConfig(**schedule), options.model)
     if isinstance(options.model, str) and not names_a_file(options.model) \
             and not (default_models_dir() / f"{options.model}.safetensors").is_file():
-        names = sorted(f.stem for f in default_models_dir().glob("*.safetensors"))
+        names = shipped_model_names()
         raise InvalidArgument(f"active must be {' or '.join(ACTIVE_KINDS)} (a kind to fit), a model file or a "
                               f"shipped model ({', '.join(names) or 'none'}), got {options.model!r:.60}")
     model = load_model(options.model)

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import json
 import math
-import multiprocessing as mp
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -35,7 +34,8 @@ from .scene import Scene, load_scene
 __all__ = ["simulate_run", "simulated_object", "policy_name", "Trial", "make_trials", "run_trial", "run_bench",
            "tables", "TOLERANCES", "SCENE_QUERIES", "DEFAULT_OBJECTS", "POLICIES", "TASKS"]
 
-POLICIES = ("kayser", "grp", "pushnet", "kayser_pushnet", "kayser_opt", "kayser_opt_all")
+POLICIES = ("kayser", "grp", "pushnet", "kayser_pushnet", "kayser_opt", "kayser_opt_all", "hermans")
+REACTIVE_POLICIES = ("grp", "pushnet", "hermans")  # no planner: a policy's next push from the observed pose
 PLANNING_POLICIES = ("kayser", "kayser_pushnet", "kayser_opt", "kayser_opt_all")
 # the Kayser policies whose plans the anytime optimiser improves: ExecutionOptions.optimize
 OPTIMIZING = {"kayser_opt": "first", "kayser_opt_all": "all"}
@@ -61,8 +61,8 @@ def policy_name(policy: str, scorer: str = "model") -> str:
     ``scorer`` ranks the Kayser planner's candidates, so it means nothing to GRP or
     Push-Net's own policy: asking for it there is an error, not a silent no-op.
     """
-    if policy not in ("kayser", "grp", "pushnet"):
-        raise InvalidArgument(f"policy must be one of kayser, grp, pushnet, got {policy!r:.30}")
+    if policy not in ("kayser", *REACTIVE_POLICIES):
+        raise InvalidArgument(f"policy must be one of kayser, {', '.join(REACTIVE_POLICIES)}, got {policy!r:.30}")
     if scorer not in ("model", "pushnet"):
         raise InvalidArgument(f"scorer must be 'model' or 'pushnet', got {scorer!r:.30}")
     if scorer == "pushnet":
@@ -132,7 +132,8 @@ def simulate_run(goal, start=(0.0, 0.0, 0.0), object_name: str | None = None, mo
         policy: "kayser" (plan, follow, replan on deviation), "grp", "pushnet" (the Push-Net greedy
             policy), "kayser_pushnet" (the Kayser planner with Push-Net ranking its candidates),
             "kayser_opt" (the first plan optimised, :attr:`ExecutionOptions.optimize` "first"; the
-            replans are fast first solutions) or "kayser_opt_all" (every plan optimised).
+            replans are fast first solutions), "kayser_opt_all" (every plan optimised) or "hermans"
+            (Hermans et al.'s learned contacts and feedback pushes, :mod:`pokeplan.hermans`).
         task: for GRP and Push-Net, which dimensions they work on. on_frame: receives an RGB frame
             after each push (worlds with ``render()`` only). pushnet: a Push-Net file or loaded
             network for the Push-Net policies.
@@ -226,11 +227,29 @@ def simulate_run(goal, start=(0.0, 0.0, 0.0), object_name: str | None = None, mo
             from .pushnet.policy import PushNetPolicy
 
             reactive = PushNetPolicy(net, spec, task, seed=seed)
+        elif policy == "hermans":
+            from .hermans import HermansPolicy
+
+            reactive = HermansPolicy(spec, task, model=_baseline_model("hermans"),
+                                     position_tolerance=min(tol[0], 0.05))
         else:
             reactive = GreedyReactivePolicy(spec, task, position_tolerance=min(tol[0], 0.05))
         return run_policy(reactive, sim.observe, sim.execute, region_goal, success, options.max_pushes, seed)
     finally:
         w.close()
+
+
+_BASELINE_MODELS: dict = {}
+
+
+def _baseline_model(name: str):
+    """A baseline's shipped model, loaded once per process (a benchmark worker runs many trials)."""
+    if name not in _BASELINE_MODELS:
+        if name == "hermans":
+            from .hermans import load_hermans_model
+
+            _BASELINE_MODELS[name] = load_hermans_model(None)
+    return _BASELINE_MODELS[name]
 
 
 # --- the protocol -------------------------------------------------------------------------------------
@@ -416,8 +435,13 @@ def read_rows(path, keys: dict | None = None) -> list[dict]:
 
 def run_bench(trials, policies, out: Path | None = None, workers: int = 2, max_pushes: int = 25,
               progress: Callable[[dict], None] | None = None, pushnet=None, world=None,
-              realism=None, adapt: bool = False) -> list[dict]:
+              realism=None, adapt: bool = False, backend=None, address: str | None = None) -> list[dict]:
     """Run every (trial, policy), in parallel, appending rows to ``out`` (JSON lines).
+
+    ``backend`` ("local", the default, or "ray"; :mod:`pokeplan.backends`) runs the trials,
+    at most ``workers`` at a time: local processes, or Ray tasks on the cluster at
+    ``address`` (None: a local Ray). Each row depends only on its trial, so both give the
+    same rows; this process writes ``out``.
 
     An existing ``out`` is resumed: rows already there are not run again. ``world``: the
     world factory (None: PyBullet; give ``"module:function"`` or ``"file.py:function"`` for
@@ -441,6 +465,11 @@ def run_bench(trials, policies, out: Path | None = None, workers: int = 2, max_p
         check_output(out, (), "out")
     if out is not None:
         check_rows_path(out)
+    from .backends import backend as get_backend, portable_ref
+
+    bk = get_backend(backend, address)  # a missing Ray fails here, before anything is written
+    if bk.name != "local":
+        world = portable_ref(world)
     done: dict[tuple[str, str], dict] = {}
     if out is not None and Path(out).exists():
         for r in read_rows(out):
@@ -453,22 +482,13 @@ def run_bench(trials, policies, out: Path | None = None, workers: int = 2, max_p
     except OSError as exc:
         raise PokeplanError(f"cannot append to {out}: {exc.strerror}") from None
     try:
-        if workers <= 1:
-            results = map(run_trial, jobs)
-            pool = None
-        else:
-            pool = mp.get_context("spawn").Pool(workers)
-            results = pool.imap_unordered(run_trial, jobs)
-        for r in results:
+        for r in bk.map_unordered(run_trial, jobs, workers):  # in the order they finish
             rows.append(r)
             if fh is not None:
                 fh.write(json.dumps(r) + "\n")
                 fh.flush()
             if progress is not None:
                 progress(r)
-        if pool is not None:
-            pool.close()
-            pool.join()
     finally:
         if fh is not None:
             fh.close()

@@ -599,6 +599,21 @@ def _plan_table(plan) -> str:
     return "\n".join(lines)
 
 
+def _contact_prior_option(f):
+    """``--contact-prior uniform|hermans``: where the Kayser planner draws its candidate contacts."""
+    return click.option("--contact-prior", type=click.Choice(["uniform", "hermans"]), default="uniform",
+                        show_default=True,
+                        help="hermans: draw candidate contacts by Hermans et al.'s predicted push stability.")(f)
+
+
+def _contact_prior(name, model_name):
+    from .hermans import search_prior
+    from .model import load_model
+    from .objects import ObjectSpec
+
+    return search_prior(ObjectSpec.from_dict(load_model(model_name).object_spec))
+
+
 def _pushnet_scorer(path, model_name):
     from . import pushnet as pn
     from .model import load_model
@@ -636,6 +651,7 @@ def _pushnet_scorer(path, model_name):
               help="With --optimize: a budget of extension attempts (reproducible on any machine).")
 @click.option("--travel-weight", default=_PlannerOptions.travel_weight, show_default=True, type=float,
               help="Cost per meter of pusher travel between pushes (a push costs 1).")
+@_contact_prior_option
 @click.option("--position-tolerance", default=0.02, show_default=True, type=float, help="Goal region (m).")
 @click.option("--orientation-tolerance", default=0.1, show_default=True, type=float, help="Goal region (rad).")
 @click.option("--scorer", type=click.Choice(["model", "pushnet"]), default="model", show_default=True,
@@ -647,7 +663,7 @@ def _pushnet_scorer(path, model_name):
 @click.option("--json", "as_json", is_flag=True, help="Print the plan as JSON.")
 @click.option("--plot", type=click.Path(dir_okay=False), default=None, help="Draw the plan and tree (PNG).")
 def plan(goal, overhang, com_margin, start, model_name, scene, planner_name, time_limit, max_iterations, seed, k, optimize, optimizer,
-         optimize_iterations, travel_weight, position_tolerance, orientation_tolerance, scorer, pushnet_path, risk,
+         optimize_iterations, travel_weight, contact_prior, position_tolerance, orientation_tolerance, scorer, pushnet_path, risk,
          as_json, plot):
     """Plan a collision-free sequence of pushes from --start to --goal."""
     from .planner import Planner
@@ -664,6 +680,8 @@ def plan(goal, overhang, com_margin, start, model_name, scene, planner_name, tim
     extra = {}
     if scorer == "pushnet":
         extra["scorer"] = _pushnet_scorer(pushnet_path, model_name)
+    if contact_prior != "uniform":
+        extra["contact_prior"] = _contact_prior(contact_prior, model_name)
     if (optimize_iterations is not None or optimizer != _PlannerOptions.optimizer) and not optimize:
         raise PokeplanError("--optimizer and --optimize-iterations need --optimize")
     if time_limit is None:
@@ -699,7 +717,8 @@ def plan(goal, overhang, com_margin, start, model_name, scene, planner_name, tim
 @click.option("--object", "object_name", default=None, help="Simulated object [default: the model's].")
 @click.option("--model", "model_name", default="box_uniform", show_default=True, help="Model name or file.")
 @click.option("--scene", type=click.Path(), default=None, help="Scene name or TOML file.")
-@click.option("--policy", type=click.Choice(["kayser", "grp", "pushnet"]), default="kayser", show_default=True)
+@click.option("--policy", type=click.Choice(["kayser", "grp", "pushnet", "hermans"]), default="kayser",
+              show_default=True, help="hermans: Hermans et al.'s learned contacts and feedback pushes.")
 @click.option("--scorer", type=click.Choice(["model", "pushnet"]), default="model", show_default=True,
               help="For --policy kayser: what ranks the planner's candidates.")
 @click.option("--pushnet", "pushnet_path", type=click.Path(), default=None,
@@ -725,9 +744,11 @@ def plan(goal, overhang, com_margin, start, model_name, scene, planner_name, tim
                                       "improves (replans stay fast first solutions with 'first').")
 @click.option("--optimize-time-limit", default=2.0, show_default=True, type=float,
               help="Seconds an optimised plan may take.")
+@_contact_prior_option
 def run_cmd(goal, overhang, com_margin, start, object_name, model_name, scene, policy, scorer, pushnet_path, seed, max_pushes,
             position_threshold, orientation_threshold, position_tolerance, orientation_tolerance, plan_time_limit,
-            as_json, plot, gui, record, world, noise, randomize, adapt, risk, optimize, optimize_time_limit):
+            as_json, plot, gui, record, world, noise, randomize, adapt, risk, optimize, optimize_time_limit,
+            contact_prior):
     """Push the object to --goal in closed loop (plan, follow, replan on deviation), in PyBullet or any --world."""
     from .bench import policy_name, simulate_run, simulated_object
     from .worlds.realism import parse_realism
@@ -756,7 +777,10 @@ def run_cmd(goal, overhang, com_margin, start, object_name, model_name, scene, p
     rec = simulate_run(goal_pose, start_pose, object_name, model_name, sc, policy, "both", seed,
                        plan_tolerance=(position_tolerance, orientation_tolerance), options=options, gui=gui,
                        on_frame=frames.append if frames is not None else None, pushnet=pushnet_path, world=world,
-                       realism=parse_realism(noise, randomize), planner_options={"risk": risk} if risk else None)
+                       realism=parse_realism(noise, randomize),
+                       planner_options=({"risk": risk} if risk else {})
+                       | ({"contact_prior": _contact_prior(contact_prior, model_name)}
+                          if contact_prior != "uniform" else {}) or None)
     if record:
         from .plots import save_gif
 
@@ -786,7 +810,7 @@ def run_cmd(goal, overhang, com_margin, start, object_name, model_name, scene, p
 @click.option("--objects", default=None, help="NAME or NAME:MODEL, comma separated [default: the benchmark set].")
 @click.option("--policies", default="kayser,grp", show_default=True,
               help="kayser, grp, pushnet, kayser_pushnet (these two need --pushnet), kayser_opt (first plan "
-                   "optimised), kayser_opt_all (every plan optimised).")
+                   "optimised), kayser_opt_all (every plan optimised), hermans.")
 @click.option("--pushnet", "pushnet_path", type=click.Path(), default=None, help="Push-Net weights.")
 @click.option("--trials", "n_trials", default=20, show_default=True, type=int, help="Trials per task and object.")
 @click.option("--scenes", default="", help="Obstacle scenes too: wall_gap,u_trap,clutter.")

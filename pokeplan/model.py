@@ -478,6 +478,15 @@ def _torch_activation(name):
 
 
 # --- shipped models --------------------------------------------------------------------------------
+BASELINE_MODELS = {"hermans": "Hermans et al.'s contact scores (--policy hermans)",
+                   "omrcen": "Omrčen et al.'s retina network (--policy omrcen)"}  # shipped, not forward models
+
+
+def shipped_model_names() -> list[str]:
+    """The shipped forward models (the baselines' own model files are not among them)."""
+    return sorted(f.stem for f in default_models_dir().glob("*.safetensors") if f.stem not in BASELINE_MODELS)
+
+
 def default_models_dir() -> Path:
     """Where the shipped models live.
 
@@ -523,9 +532,12 @@ def load_model(name_or_path):
     p = Path(str(name_or_path))
     if names_a_file(str(name_or_path)):
         return read_model_file(p)
+    if str(name_or_path) in BASELINE_MODELS:
+        raise ModelError(f"{name_or_path!r} is {BASELINE_MODELS[str(name_or_path)]}, not a forward model; "
+                         f"shipped forward models: {', '.join(shipped_model_names())}")
     shipped = default_models_dir() / f"{name_or_path}.safetensors"
     if not shipped.is_file():
-        names = sorted(f.stem for f in default_models_dir().glob("*.safetensors"))
+        names = shipped_model_names()
         raise ModelError(f"unknown model {str(name_or_path)!r}; shipped: {', '.join(names) or 'none'} "
                          "(or give a .safetensors path)")
     return read_model_file(shipped)
@@ -812,15 +824,26 @@ class Trial:
 
 def search(features, targets, n_trials: int, seed: int = 0, base: ModelConfig | None = None,
            object_spec: dict | None = None, object_ids=None,
-           on_trial: Callable[[Trial], None] | None = None) -> tuple[FitResult, list[Trial]]:
+           on_trial: Callable[[Trial], None] | None = None, backend=None, address: str | None = None,
+           workers: int | None = None) -> tuple[FitResult, list[Trial]]:
     """Hyperopt TPE over width, depth, learning rate, weight decay and batch size.
 
     Trials are scored on the validation split only; the best configuration is
     returned as a fitted model (its test metrics are the first look at the
     test split). eta stays fixed: it defines the error being minimised, so
     searching it would change the question rather than the answer.
+
+    ``workers`` trials run at a time (default: 1 on the local backend, every CPU of the
+    cluster on Ray), on ``backend`` ("local" processes or "ray" tasks on the cluster at
+    ``address``; :mod:`pokeplan.backends`). With one, this is hyperopt's ``fmin``, one
+    trial after another. With more, TPE suggests ``workers`` trials at once from every
+    result so far, they train in parallel, and their results are told back in the order
+    they were suggested: the trials, and the best one (the lowest validation loss, the
+    first of equals), depend only on the data, ``seed`` and ``workers``, whichever
+    backend ran them and in whatever order they finished.
     """
     from hyperopt import STATUS_OK, Trials, fmin, hp, tpe  # the objective receives values, not indices
+    from .backends import backend as get_backend
 
     n_trials = integer(n_trials, "n_trials", 1, 10_000)
     seed = validate_seed(seed)
@@ -832,6 +855,9 @@ def search(features, targets, n_trials: int, seed: int = 0, base: ModelConfig | 
     if on_trial is not None and not callable(on_trial):
         raise InvalidArgumentType(f"on_trial must be a callable or None, got {type(on_trial).__name__}")
     check_training_data(features, targets, object_ids)
+    bk = get_backend(backend, address)
+    workers = (1 if bk.name == "local" else bk.parallelism()) if workers is None else workers
+    workers = integer(workers, "workers", 1, 1024)
     space = {
         "width": hp.choice("width", [32, 64, 100, 128, 256]),
         "depth": hp.choice("depth", [1, 2, 3]),
@@ -858,13 +884,17 @@ def search(features, targets, n_trials: int, seed: int = 0, base: ModelConfig | 
         return {"loss": t.val_loss, "status": STATUS_OK}
 
     ht = Trials()
-    fmin(objective, space, algo=tpe.suggest, max_evals=n_trials, trials=ht,
-         rstate=np.random.default_rng(seed), show_progressbar=False)
+    if workers == 1 and bk.name == "local":
+        fmin(objective, space, algo=tpe.suggest, max_evals=n_trials, trials=ht,
+             rstate=np.random.default_rng(seed), show_progressbar=False)
+    else:
+        _parallel_tpe(space, n_trials, seed, workers, bk, trials_out, on_trial, config_of,
+                      (np.asarray(features, float), np.asarray(targets, float), seed, object_spec))
     best = min(trials_out, key=lambda t: t.val_loss)
     # refit the winner with test scoring (deterministic: the same model as its trial)
     result = fit(features, targets, best.config, seed=seed, object_spec=object_spec)
     result.model.meta["search"] = {
-        "trials": n_trials, "seed": seed, "best_trial": best.number,
+        "trials": n_trials, "seed": seed, "best_trial": best.number, "workers": workers,
         "table": [{"trial": t.number, **_trial_row(t)} for t in trials_out],
     }
     return result, trials_out
@@ -874,3 +904,47 @@ def _trial_row(t: Trial) -> dict:
     return {"hidden": list(t.config.hidden), "learning_rate": t.config.learning_rate,
             "weight_decay": t.config.weight_decay, "batch_size": t.config.batch_size,
             "val_loss": t.val_loss, "best_epoch": t.best_epoch, "seconds": round(t.seconds, 2)}
+
+
+def _search_trial(job) -> tuple[int, float, int, float]:
+    """One search trial (a backend job): ``(index, validation loss, best epoch, seconds)``."""
+    index, features, targets, cfg, seed, object_spec = job
+    try:
+        res = fit(features, targets, cfg, seed=seed, object_spec=object_spec, score_test=False)
+        return index, float(res.best_val_loss), res.best_epoch, res.seconds
+    except ModelError:  # this trial's training diverged: the worst score, and the search goes on
+        return index, math.inf, -1, 0.0
+
+
+def _parallel_tpe(space, n_trials, seed, workers, bk, trials_out, on_trial, config_of, data):
+    """Hyperopt's TPE, ``workers`` suggestions at a time, each batch trained on backend ``bk``.
+
+    The same TPE as ``fmin`` (``tpe.suggest`` on a ``Trials`` of every result so far, its
+    seeds drawn from ``default_rng(seed)``); a batch's results are told back in the order
+    its trials were suggested, so the search does not depend on which finished first.
+    """
+    from hyperopt import STATUS_OK, Trials, space_eval, tpe
+    from hyperopt.base import JOB_STATE_DONE, Domain, spec_from_misc
+
+    features, targets, fit_seed, object_spec = data
+    domain = Domain(lambda p: None, space)
+    ht = Trials()
+    rstate = np.random.default_rng(seed)
+    while len(trials_out) < n_trials:
+        ids = ht.new_trial_ids(min(workers, n_trials - len(trials_out)))
+        ht.refresh()
+        docs = tpe.suggest(ids, domain, ht, rstate.integers(2**31 - 1))
+        ht.insert_trial_docs(docs)
+        ht.refresh()
+        configs = [config_of(space_eval(space, spec_from_misc(d["misc"]))) for d in docs]
+        jobs = [(k, features, targets, cfg, fit_seed, object_spec) for k, cfg in enumerate(configs)]
+        results = sorted(bk.map_unordered(_search_trial, jobs, workers))
+        for (k, loss, epoch, seconds), cfg in zip(results, configs):
+            t = Trial(len(trials_out), cfg, loss, epoch, seconds)
+            trials_out.append(t)
+            if on_trial is not None:
+                on_trial(t)
+        for doc, t in zip(ht._dynamic_trials[-len(docs):], trials_out[-len(docs):]):
+            doc["state"] = JOB_STATE_DONE
+            doc["result"] = {"loss": t.val_loss, "status": STATUS_OK}
+        ht.refresh()
