@@ -47,6 +47,7 @@ SCENE_QUERIES = {
 }
 OVERHANG_TRIAL = ("+x", 0.03)  # edge and overhang (m) of the overhang trials: a 6 cm wide box, graspable
 OVERHANG_COM_MARGIN = 0.02  # m the centre of mass stays inside the edge
+EDGE_WORLD = "pokeplan.worlds.pybullet:table_edge_world"  # the overhang trials' default world
 SCENE_PUSH_BUDGET = 60  # the detours around obstacles take 20-35 pushes: Push-Net's 25 is for the open table
 DEFAULT_OBJECTS = ("box_uniform", "box_biased", "triangle", "hexagon", "pentagon_biased",
                    "box_biased:box_uniform", "box_corner:box_uniform")
@@ -290,7 +291,8 @@ def make_trials(tasks, objects, n_trials: int, seed: int = 0, tolerances=("pushn
 
     ``overhang``: also, for each of ``scene_objects``, trials that push the object from
     (0, y, theta) (y ~ U(-0.2, 0.2) m, theta ~ U(-pi, pi)) until its footprint overhangs
-    workspace edge +x by 3 cm with its centre of mass 2 cm inside (:data:`OVERHANG_TRIAL`).
+    workspace edge +x by 3 cm with its centre of mass 2 cm inside (:data:`OVERHANG_TRIAL`);
+    they run on a PyBullet table with edges (:data:`EDGE_WORLD`) unless a world is given.
 
     Scene trials use the fixed queries of the planner benchmark for each of ``scene_objects``,
     with the trial index as the planner seed.
@@ -369,6 +371,7 @@ def run_trial(args) -> dict:
     elif trial.task == "overhang":  # a goal location at the edge, as Omrcen et al. push to it
         scene, task = None, "reposition"
         goal = overhang_goal(trial, load_object(obj))
+        world = world or EDGE_WORLD  # PyBullet on a table with edges: the object can fall off
     else:
         scene, task = None, trial.task
     try:

@@ -760,6 +760,10 @@ def run_cmd(goal, overhang, com_margin, start, object_name, model_name, scene, p
     start_pose = parse_pose(start, "--start")
     sc = load_scene(scene)
     goal_pose = _goal_of(goal, overhang, com_margin, simulated_object(object_name, model_name), sc)
+    if overhang is not None and world is None:
+        from .bench import EDGE_WORLD
+
+        world = EDGE_WORLD  # PyBullet on a table with edges: an object pushed too far falls off
     options = ExecutionOptions(position_threshold=position_threshold, orientation_threshold=orientation_threshold,
                                max_pushes=max_pushes, plan_time_limit=plan_time_limit,
                                adapt=adapt and policy == "kayser",

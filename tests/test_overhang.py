@@ -99,3 +99,24 @@ def test_cli_overhang():
         res = CliRunner().invoke(main, ["plan", *args])
         assert res.exit_code == 2 and msg in res.output and "Traceback" not in res.output
     assert math.isfinite(out["goal"][0])
+
+
+def test_on_a_table_with_edges_an_object_pushed_past_its_centre_of_mass_falls(spec):
+    from pokeplan.worlds import ObjectLost, WorldConfig
+    from pokeplan.worlds.pybullet import PushWorld
+
+    back = float(spec.contour.project(np.array([[-0.05, 0.0]]))[0])  # the face whose normal points +x
+    with PushWorld(spec, WorldConfig(table_edge=True)) as world:
+        world.reset((0.40, 0.0, 0.0))
+        world.execute(spec.push_at((0.40, 0.0, 0.0), (back, 0.0, 0.05), 0.01, 0.005))  # 1.5 cm over: it rests
+        p = world.observe()
+        assert 0.43 < p[0] < 0.47 and abs(p[1]) < 0.01
+        with pytest.raises(ObjectLost):  # its centre of mass past the edge: it falls
+            world.execute(spec.push_at(p, (back, 0.0, 0.08), 0.01, 0.005))
+    with PushWorld(spec) as world:  # the default table is an infinite plane: the same push keeps it
+        world.reset((0.45, 0.0, 0.0))
+        world.execute(spec.push_at((0.45, 0.0, 0.0), (back, 0.0, 0.04), 0.01, 0.005))
+    # the overhang trial of the benchmark runs on a table with edges and keeps the object on it
+    goal = OverhangGoal.for_object(spec, "+x", 0.03, WS)
+    rec = simulate_run(goal, (0.1, -0.05, 0.3), seed=0, world="pokeplan.worlds.pybullet:table_edge_world")
+    assert rec.success and goal.com_inside(rec.final_pose[None])[0] >= 0.02

@@ -5,7 +5,10 @@ execute, reset, close) and offers more: ``execute`` returns a
 :class:`PushResult`, ``push((s, beta, d))`` pushes by an object-frame control,
 ``push_controlled(start, controller, duration_s)`` moves the pusher under
 closed-loop velocity control and records the object's path, ``render()``
-draws the table.
+draws the table. The table is an infinite plane by default;
+``WorldConfig(table_edge=True)`` makes it a slab of ``table_x`` x ``table_y``
+that an object falls off when its centre of mass passes the edge (the
+factory :func:`table_edge_world`).
 
 World frame: x-y on the table surface (z = 0 is the table top), meters and
 radians. Object poses are SE(2) poses ``(x, y, theta)`` of the object frame
@@ -74,6 +77,7 @@ class WorldConfig:
     table_x: tuple[float, float] = (-0.5, 0.5)
     table_y: tuple[float, float] = (-0.4, 0.4)
     friction_model: str = "cone"  # "cone" (near isotropic) or "pyramid" (Bullet default, yaw dependent)
+    table_edge: bool = False  # True: the table is a slab of table_x x table_y an object can fall off
 
     def __post_init__(self):
         if self.friction_model not in ("pyramid", "cone"):
@@ -88,6 +92,8 @@ class WorldConfig:
         for key, low, high in (("solver_iterations", 1, 10_000), ("settle_quiet_steps", 1, 100_000),
                                ("settle_max_steps", 1, 1_000_000)):
             integer(getattr(self, key), key, low, high)
+        if not isinstance(self.table_edge, bool):
+            raise InvalidArgumentType(f"table_edge must be True or False, got {self.table_edge!r:.20}")
         for key in ("table_x", "table_y"):
             v = getattr(self, key)
             if not (isinstance(v, (tuple, list)) and len(v) == 2):
@@ -231,8 +237,15 @@ class PushWorld:
         if self.gui:
             p.configureDebugVisualizer(p.COV_ENABLE_GUI, 0, physicsClientId=c)
             p.resetDebugVisualizerCamera(0.6, 0, -70, [0, 0, 0], physicsClientId=c)
-        plane = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=c)
-        self.table_id = p.createMultiBody(0, plane, physicsClientId=c)
+        if cfg.table_edge:  # a 5 cm slab whose top is z = 0: an object whose centre of mass passes its edge falls
+            (x0, x1), (y0, y1) = cfg.table_x, cfg.table_y
+            slab = p.createCollisionShape(p.GEOM_BOX, halfExtents=[(x1 - x0) / 2, (y1 - y0) / 2, 0.025],
+                                          physicsClientId=c)
+            self.table_id = p.createMultiBody(0, slab, basePosition=[(x0 + x1) / 2, (y0 + y1) / 2, -0.025],
+                                              physicsClientId=c)
+        else:
+            plane = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=c)
+            self.table_id = p.createMultiBody(0, plane, physicsClientId=c)
         p.changeDynamics(self.table_id, -1, lateralFriction=self.spec.friction, physicsClientId=c)
         self.object_id = self._make_object()
         self.pusher_id, self.pusher_cid = self._make_pusher()
@@ -599,3 +612,12 @@ class PushWorld:
     def __del__(self):
         if getattr(self, "client", None) is not None:
             self.close()
+
+
+def table_edge_world(spec: ObjectSpec, scene=None, seed: int = 0, gui: bool = False) -> "PushWorld":
+    """A world factory: the default PyBullet world on a table with edges
+    (``WorldConfig(table_edge=True)``), for pushing an object over the edge."""
+    world = PushWorld(spec, WorldConfig(table_edge=True), gui=gui)
+    if scene is not None:
+        world.add_scene(scene)
+    return world
