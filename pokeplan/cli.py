@@ -99,6 +99,16 @@ RUN_OPTIMIZE_DEFAULT = "all"  # pokeplan run: the measured choice (experiments/r
 ADAPT_DEFAULT = True  # the measured choice: fewer pushes and replans with a wrong centre of mass, none lost with the right one (experiments/results/bench_adapt.json)
 
 
+def _backend_option(f):
+    """``--backend local|ray`` and ``--address``: where the workers run (:mod:`pokeplan.backends`)."""
+    f = click.option("--address", default=None,
+                     help="Ray cluster to join (HOST:PORT or auto; with --backend ray). [default: a private local "
+                          "Ray]")(f)
+    return click.option("--backend", type=click.Choice(["local", "ray"]), default="local", show_default=True,
+                        help="Where the workers run: this machine's processes or a Ray cluster "
+                             "(pip install 'pokeplan[ray]').")(f)
+
+
 def _adapt_option(f):
     """``--adapt/--no-adapt``: online adaptation of the model to the run's pushes (run, bench)."""
     return click.option("--adapt/--no-adapt", default=ADAPT_DEFAULT, show_default=True,
@@ -176,8 +186,10 @@ def scenes_cmd(name):
 @click.option("--ensemble", "members", default=None, type=int,
               help="Networks of the ensemble fitted for --active KIND. [default: 5]")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
+@_backend_option
 def explore(object_name, samples, add, out, seed, workers, gui, plot, beta_max, d_min, d_max, safe_radius,
-            emergency_radius, world, friction_model, active, initial, candidates, refit_every, members, as_json):
+            emergency_radius, world, friction_model, active, initial, candidates, refit_every, members, as_json,
+            backend, address):
     """Self-explore pushes (in PyBullet, or any --world) and record them in a dataset."""
     from tqdm import tqdm
 
@@ -237,7 +249,8 @@ def explore(object_name, samples, add, out, seed, workers, gui, plot, beta_max, 
 
     try:
         summary = run_exploration(spec, samples, out, seed=seed, workers=workers, config=config, gui=gui,
-                                  progress=progress, add=add is not None, world=world, active=options)
+                                  progress=progress, add=add is not None, world=world, active=options,
+                                  backend=backend, address=address)
     except ExplorationStopped as exc:
         bar.close()
         _print_explore_summary(exc.summary, as_json)
@@ -245,6 +258,8 @@ def explore(object_name, samples, add, out, seed, workers, gui, plot, beta_max, 
     finally:
         bar.close()
     _print_explore_summary(summary, as_json)
+    if getattr(summary, "replaced", None) and not as_json:
+        click.echo(summary.message, err=True)
     if plot:
         from .dataset import Dataset
         from .plots import plot_exploration
@@ -403,8 +418,11 @@ def _metrics_table(rows: dict) -> str:
               help="Networks (bootstrap resamples): of --kind ensemble [default: 5, at least 2], of --kind "
                    "residual [default: 1], or with --kind mlp an ensemble of that many.")
 @click.option("--json", "as_json", is_flag=True, help="Print the metrics as JSON.")
+@click.option("--workers", default=None, type=int,
+              help="With --search: trials at a time [default: 1 local, every cluster CPU on ray].")
+@_backend_option
 def fit(data, out, max_epochs, patience, hidden, activation, eta, learning_rate, weight_decay, batch_size, n_trials,
-        seed, plot, kind, members, as_json):
+        seed, plot, kind, members, as_json, workers, backend, address):
     """Train a forward model on an exploration dataset."""
     from tqdm import tqdm
 
@@ -427,6 +445,8 @@ def fit(data, out, max_epochs, patience, hidden, activation, eta, learning_rate,
         raise click.UsageError("--ensemble is for networks; --kind physics has none")
     if kind == "ensemble" and members < 2:
         raise click.UsageError(f"--kind ensemble needs at least 2 networks, got --ensemble {members}")
+    if (backend != "local" or address is not None or workers is not None) and n_trials == 0:
+        raise click.UsageError("--backend, --address and --workers run the hyperparameter search: give --search N")
     if n_trials != 0 and (kind != "mlp" or members > 1):
         raise click.UsageError("--search tunes one network (--kind mlp); train the other kinds with the "
                                "configuration it found")
@@ -440,7 +460,8 @@ def fit(data, out, max_epochs, patience, hidden, activation, eta, learning_rate,
             bar.set_postfix(best=f"{best_so_far[0]:.4f}", refresh=False)
 
         result, trials = fm.search(a["features"], a["displacement"], n_trials, seed=seed, base=config,
-                                   object_spec=spec.to_dict(), object_ids=ids, on_trial=on_trial)
+                                   object_spec=spec.to_dict(), object_ids=ids, on_trial=on_trial,
+                                   backend=backend, address=address, workers=workers)
         bar.close()
         if not as_json:
             click.echo(f"{'trial':>5s} {'hidden':>12s} {'lr':>9s} {'weight decay':>12s} {'batch':>5s} "
@@ -837,8 +858,9 @@ def run_cmd(goal, overhang, com_margin, start, object_name, model_name, scene, p
 @_world_option
 @_adapt_option
 @click.option("--json", "as_json", is_flag=True, help="Print all rows as JSON.")
+@_backend_option
 def bench(tasks, objects, policies, pushnet_path, n_trials, scenes, scene_objects, tight, overhang_trials, seed, workers,
-          out, quick, world, noise, randomize, protocol, repeats, models_dir, adapt, as_json):
+          out, quick, world, noise, randomize, protocol, repeats, models_dir, adapt, as_json, backend, address):
     """Push-Net's protocol (Tables I-III) for the Kayser planner and GRP, in PyBullet or any --world."""
     from tqdm import tqdm
 
@@ -856,6 +878,8 @@ def bench(tasks, objects, policies, pushnet_path, n_trials, scenes, scene_object
     realism = parse_realism(noise, randomize)
     if realism.active:
         realism.factory(world)  # fail fast: randomisation needs PyBullet
+    if protocol == "pushnet" and (backend != "local" or address is not None):
+        raise click.UsageError("--protocol pushnet runs on the local pool only (--backend local)")
     if protocol == "pushnet":
         return _bench_pushnet_protocol(task_list, objects, policy_list, repeats, seed, models_dir, world, realism,
                                        pushnet_path, Path(out), as_json, workers, adapt)
@@ -881,7 +905,7 @@ def bench(tasks, objects, policies, pushnet_path, n_trials, scenes, scene_object
                disable=as_json or None)
     rows = bm.run_bench(trial_list, policy_list, out_dir / "rows.jsonl", workers=workers,
                         progress=lambda r: bar.update(1), pushnet=pushnet_path, world=world, realism=realism,
-                        adapt=adapt)
+                        adapt=adapt, backend=backend, address=address)
     bar.close()
     text = (f"Settings: world {factory_name(world)}; {realism.describe()}; seed {seed}; "
             f"adaptation {'on' if adapt else 'off'}.\n\n" + bm.tables(rows))
@@ -990,8 +1014,10 @@ def pushnet_import(checkpoint, out):
 @click.option("--steps", default=10, show_default=True, type=int, help="Pushes per sequence.")
 @click.option("--out", type=click.Path(dir_okay=False), required=True, help="Sequence file (.npz).")
 @click.option("--seed", default=0, show_default=True, type=int)
+@click.option("--workers", default=1, show_default=True, type=int, help="Sequences collected at a time.")
 @_world_option
-def pushnet_collect(sequences, steps, out, seed, world):
+@_backend_option
+def pushnet_collect(sequences, steps, out, seed, workers, world, backend, address):
     """Push random polygon and ellipse prisms (random COM) in PyBullet to train Push-Net."""
     from tqdm import tqdm
 
@@ -999,7 +1025,8 @@ def pushnet_collect(sequences, steps, out, seed, world):
 
     bar = tqdm(total=max(sequences, 0), desc="collect", unit="seq", file=sys.stderr, delay=0.5)
     try:
-        collect(sequences, out, seed=seed, steps=steps, progress=lambda i: bar.update(1), world=world)
+        collect(sequences, out, seed=seed, steps=steps, progress=lambda i: bar.update(1), world=world,
+                workers=workers, backend=backend, address=address)
     finally:
         bar.close()
     click.echo(f"wrote {out}: {sequences} sequences of {steps} pushes")

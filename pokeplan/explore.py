@@ -8,14 +8,17 @@ its world-frame direction points towards the centre (within
 safe centre); past ``emergency_radius`` exploration stops.
 
 Each worker owns a PyBullet world and an ``np.random.Generator``; with
-several workers, processes send samples to the one writer (the caller).
+several workers (or on Ray), workers send samples to the one writer (the
+caller): local processes over pipes, or Ray actors (``backend="ray"``,
+:mod:`pokeplan.backends`), which give the same samples.
 Worker seeds come from ``np.random.SeedSequence([seed, run_index])``, so a
 resumed run explores new pushes and the same command gives the same samples.
 
 ``samples`` is the total the file should hold: running the same call again
 after a crash, a kill or an emergency stop finishes the job instead of
 repeating it (``add=True`` adds ``samples`` more). A worker process that ends
-without finishing stops the run ("worker_lost", ExplorationStopped); SIGTERM
+without finishing stops the run ("worker_lost", ExplorationStopped; a Ray worker
+is replaced instead, and the summary says so); SIGTERM
 stops it like Ctrl-C ("interrupted"); the rows written are always kept.
 
 Which push to make is the worker's *chooser* (``chooser(rng, pose) ->
@@ -29,11 +32,7 @@ its rule (:data:`pokeplan.dataset.RULES`).
 from __future__ import annotations
 
 import math
-import multiprocessing as mp
 import os
-import multiprocessing.connection as mp_connection
-import pickle
-import queue as queue_mod
 import signal
 import threading
 import time
@@ -184,9 +183,10 @@ def _pybullet_factory(config: ExploreConfig):
 
 def explore_worker(spec: ObjectSpec, n: int, seed_seq: np.random.SeedSequence, worker: int,
                    config: ExploreConfig, gui: bool = False, world=None,
-                   chooser: PushChooser | None = None) -> Iterator[WorkerEvent]:
+                   chooser: PushChooser | None = None, start_seq: int = 0) -> Iterator[WorkerEvent]:
     """Explore ``n`` valid samples in a world made by the factory ``world`` (default: PyBullet
-    with ``config.world``); yields WorkerEvents. ``chooser`` picks each push (default:
+    with ``config.world``); yields WorkerEvents. Their ``seq`` numbers start at ``start_seq``
+    (a replacement worker goes on from its predecessor's last sample). ``chooser`` picks each push (default:
     :class:`RandomChooser`) and observes each sample before it is yielded.
 
     The library needs only the World protocol: the poses come from ``observe()``
@@ -212,8 +212,8 @@ def explore_worker(spec: ObjectSpec, n: int, seed_seq: np.random.SeedSequence, w
         except ResetUnavailable:
             pass  # a robot: the object starts where it is
         pose = np.asarray(w.observe(), float)
-        seq = skipped_in_a_row = 0
-        while seq < n:
+        seq, skipped_in_a_row = start_seq, 0
+        while seq < start_seq + n:
             if skipped_in_a_row >= MAX_SKIPPED_IN_A_ROW:
                 yield WorkerEvent("stopped", worker, message=(
                     f"{skipped_in_a_row} pushes in a row gave no sample (the object did not move, or was lost): "
@@ -259,53 +259,25 @@ def explore_worker(spec: ObjectSpec, n: int, seed_seq: np.random.SeedSequence, w
     yield WorkerEvent("done", worker)
 
 
-def _worker_main(spec_dict, n, seed_seq, worker, config, conn, world=None):
-    """Process entry point: send a worker's events down its own pipe ``conn``.
+def _worker_stream(spec_dict, n, seed_seq, worker, config, world=None, start_seq=0):
+    """A worker's events in small batches, for a backend's stream (a process or a Ray actor).
 
-    Each worker has a pipe of its own, so a worker killed in the middle of a
-    message harms no other worker's messages, and the writer reads the end
-    of the pipe when the worker ends, however it ends. A sender thread
-    writes the pipe, so the simulation does not wait for the writer. A worker
-    ends by itself when the writer process dies (a killed parent does not
-    take daemon children with it): the sender finds the pipe closed.
+    Each batch ends with a sample or with the worker's last event ("done",
+    "stopped", "error"); skipped pushes travel with the next batch. So a
+    worker that dies loses at most the push in flight (and the skipped pushes
+    since its last sample). An exception becomes an "error" event.
     """
-    outbox: queue_mod.Queue = queue_mod.Queue(maxsize=256)
-    gone = threading.Event()
-
-    def sender():
-        while (ev := outbox.get()) is not None:
-            try:
-                conn.send(ev)
-            except OSError:  # BrokenPipeError and the like: the writer is gone
-                gone.set()
-                return
-
-    thread = threading.Thread(target=sender, name="pokeplan-sender", daemon=True)
-    thread.start()
-
-    def send(ev) -> bool:
-        while not gone.is_set():
-            try:
-                outbox.put(ev, timeout=0.5)
-                return True
-            except queue_mod.Full:
-                pass
-        return False
-
+    batch: list[WorkerEvent] = []
     try:
         spec = ObjectSpec.from_dict(spec_dict)
-        for ev in explore_worker(spec, n, seed_seq, worker, config, world=world):
-            if not send(ev):
-                return
-    except KeyboardInterrupt:
-        pass
+        for ev in explore_worker(spec, n, seed_seq, worker, config, world=world, start_seq=start_seq):
+            batch.append(ev)
+            if ev.kind != "skipped":
+                yield batch
+                batch = []
     except Exception as exc:  # reported to the writer, which stops the run
-        send(WorkerEvent("error", worker, message=f"{type(exc).__name__}: {exc}"))
-    finally:
-        if not gone.is_set():
-            send(None)
-            thread.join()
-        conn.close()
+        batch.append(WorkerEvent("error", worker, message=f"{type(exc).__name__}: {exc}"))
+        yield batch
 
 
 @dataclass(frozen=True)
@@ -319,7 +291,9 @@ class ExploreSummary:
     ``rules``: this run's samples per rule (every rule of dataset.RULES);
     ``active``: the active settings (None for random exploration), ``refits``:
     ensembles trained and put to use, ``refit_wait_seconds``: how long the world
-    waited for them.
+    waited for them. ``backend``: where the workers ran ("local", "ray");
+    ``replaced``: the workers (Ray actors) that died and were replaced, each with
+    how many samples it had written and how it ended (its push in flight was lost).
     """
 
     path: str
@@ -339,6 +313,8 @@ class ExploreSummary:
     active: dict | None = None
     refits: int = 0
     refit_wait_seconds: float = 0.0
+    backend: str = "local"
+    replaced: list = field(default_factory=list)  # lost workers replaced: {"worker", "after", "message"}
 
     @property
     def pushes_per_second(self) -> float:
@@ -370,7 +346,7 @@ def _split(n: int, workers: int) -> list[int]:
 def explore(spec: ObjectSpec, samples: int, out, seed: int = 0, workers: int = 1,
             config: ExploreConfig | None = None, gui: bool = False,
             progress: Callable[[Sample | None, dict], None] | None = None, add: bool = False,
-            world=None, active=None) -> ExploreSummary:
+            world=None, active=None, backend=None, address: str | None = None) -> ExploreSummary:
     """Explore pushes of ``spec`` until the dataset at ``out`` holds ``samples`` samples.
 
     ``world`` is the world factory (see :mod:`pokeplan.worlds`): None for PyBullet
@@ -381,6 +357,13 @@ def explore(spec: ObjectSpec, samples: int, out, seed: int = 0, workers: int = 1
     ``active`` (a :class:`pokeplan.active.ActiveOptions`, one worker) chooses each
     push by ensemble disagreement instead of at random (see :mod:`pokeplan.active`);
     a resumed file's samples are its first data.
+
+    ``backend`` ("local", the default, or "ray"; see :mod:`pokeplan.backends`) runs the
+    workers: local processes, or Ray actors on the cluster at ``address`` (None: a local
+    Ray), each with its own world and the same seed stream as the local worker of that
+    number, so both give the same samples for the same seed and workers. The samples
+    stream back to this process, the file's one writer. A Ray worker that dies is
+    replaced (it loses its push in flight; ``summary.replaced`` and the message say so).
 
     ``samples`` is the total to reach: a new file gets ``samples``; an
     existing file of the same object is resumed with a new run that adds
@@ -423,6 +406,11 @@ def explore(spec: ObjectSpec, samples: int, out, seed: int = 0, workers: int = 1
         raise InvalidArgumentType(f"add must be True or False, got {add!r:.20}")
     if gui and workers > 1:
         raise InvalidArgument("--gui works with one worker only")
+    from .backends import backend as get_backend, portable_ref
+
+    bk = get_backend(backend, address)  # a missing Ray fails here, before the dataset is touched
+    if bk.name != "local" and (gui or active is not None):
+        raise InvalidArgument(f"--gui and active exploration run on the local backend only, not {bk.name}")
     if world is not None:
         factory = load_factory(world)
         if getattr(factory, "single_instance", False) and workers > 1:
@@ -458,6 +446,8 @@ def explore(spec: ObjectSpec, samples: int, out, seed: int = 0, workers: int = 1
         old = ds.arrays() if active is not None else None  # the chooser's first data (checked values)
         run_config = config.to_dict() if active is None else {
             **config.to_dict(), "active": {**active.to_dict(), "kind": start.kind, "members": start.members}}
+        if bk.name != "local":
+            run_config["backend"] = bk.describe()
         run_id = ds.begin_run(seed, workers, need, run_config)
     except BaseException:
         ds.close()
@@ -468,7 +458,11 @@ def explore(spec: ObjectSpec, samples: int, out, seed: int = 0, workers: int = 1
     counts = {"written": 0, "homing": 0, "skipped": 0, "requested": need, "existing": have,
               "rules": dict.fromkeys(RULES, 0)}
     per_worker = [0] * workers
+    replaced: list[dict] = []
     status, message, interrupted_by = "complete", "", ""
+
+    def on_replaced(i, why):
+        replaced.append({"worker": i, "after": per_worker[i], "message": why})
     t0 = time.perf_counter()
 
     def handle(ev: WorkerEvent) -> bool:
@@ -512,14 +506,18 @@ def explore(spec: ObjectSpec, samples: int, out, seed: int = 0, workers: int = 1
                                     old["features"], old["displacement"])
         if progress is not None:
             progress(None, counts)
-        if workers == 1:
+        if workers == 1 and bk.name == "local":
             for ev in explore_worker(spec, quota[0], seeds[0], 0, config, gui=gui, world=world, chooser=chooser):
                 if not handle(ev):
                     break
         else:
-            _run_processes(spec, quota, seeds, config, handle, world)
+            _run_streams(bk, spec, quota, seeds, config, handle, portable_ref(world), per_worker, on_replaced)
         if status == "complete" and counts["written"] != need:  # cannot happen; never say complete if it did
             status, message = "error", f"the workers sent {counts['written']} samples, not {need}"
+        if replaced and not message:
+            message = "; ".join(f"worker {r['worker']} was lost after {r['after']} of its {quota[r['worker']]} "
+                                f"samples and replaced ({r['message']}): its push in flight was lost"
+                                for r in replaced)
     except KeyboardInterrupt as exc:
         status = "interrupted"
         if isinstance(exc, _Terminated):
@@ -546,7 +544,8 @@ def explore(spec: ObjectSpec, samples: int, out, seed: int = 0, workers: int = 1
                              interrupted_by=interrupted_by, rules=dict(counts["rules"]),
                              active=None if active is None else active.to_dict(),
                              refits=0 if chooser is None else chooser.refits,
-                             refit_wait_seconds=0.0 if chooser is None else chooser.wait_seconds)
+                             refit_wait_seconds=0.0 if chooser is None else chooser.wait_seconds,
+                             backend=bk.name, replaced=list(replaced))
     if end_error is not None and status == "complete":
         raise end_error
     if status in ("stopped", "worker_lost", "error"):
@@ -560,59 +559,43 @@ def explore(spec: ObjectSpec, samples: int, out, seed: int = 0, workers: int = 1
     return summary
 
 
-def _how_it_ended(pr) -> str:
-    code = pr.exitcode
-    if code is not None and code < 0:
-        try:
-            name = signal.Signals(-code).name
-        except ValueError:
-            name = f"signal {-code}"
-        return f"process {pr.pid} was killed by {name} before it finished"
-    return f"process {pr.pid} exited (code {code}) before it finished"
+MAX_REPLACEMENTS_PER_WORKER = 3  # a worker lost more often than this stops the run ("worker_lost")
 
 
-def _run_processes(spec, quota, seeds, config, handle, world=None):
-    """Run one process per worker with a quota and feed their events to ``handle``.
+def _run_streams(bk, spec, quota, seeds, config, handle, world, per_worker, on_replaced):
+    """Run one worker loop per quota on backend ``bk`` and feed their events to ``handle``.
 
-    A worker whose pipe ends before it reported "done" (killed, crashed)
-    is reported to ``handle`` as a "lost" event, after every event it sent;
-    then the other workers are stopped.
+    A worker that ends before it reported "done" (killed, crashed, its node gone)
+    is, on a backend that replaces lost workers (Ray), replaced by a new one that
+    explores the rest of its quota from a fresh seed stream (``seeds[i].spawn``),
+    numbering its samples on from the last one written, and ``on_replaced(i,
+    message)`` records it; otherwise (local processes), or after
+    MAX_REPLACEMENTS_PER_WORKER losses of one worker, it is reported to ``handle``
+    as a "lost" event, after every event it sent, and the other workers stop.
     """
-    ctx = mp.get_context("spawn")
-    conns, procs = {}, {}
-    try:
+    from .backends import END, Lost
+
+    spec_dict = spec.to_dict()
+    losses = [0] * len(quota)
+    with bk.streams() as st:
         for i, (n, s) in enumerate(zip(quota, seeds)):
-            if n <= 0:
-                continue
-            r, w = ctx.Pipe(duplex=False)
-            conns[r] = i
-            pr = ctx.Process(target=_worker_main, args=(spec.to_dict(), n, s, i, config, w, world), daemon=True)
-            try:
-                pr.start()
-            finally:
-                w.close()  # the worker holds the only write end: its death closes the pipe
-            procs[i] = pr
-        while conns:
-            for r in mp_connection.wait(list(conns), timeout=1.0):
-                i = conns[r]
-                try:
-                    ev = r.recv()
-                except (EOFError, OSError, pickle.UnpicklingError):  # the pipe ended (or a message was cut)
-                    del conns[r]
-                    r.close()
-                    procs[i].join(timeout=5)
-                    handle(WorkerEvent("lost", i, message=_how_it_ended(procs[i])))
+            if n > 0:
+                st.start(i, _worker_stream, (spec_dict, n, s, i, config, world, 0), name=f"explore:w{i}:g0")
+        while st.running:
+            for i, item in st.poll(timeout=1.0):
+                if item is END:
+                    continue
+                if isinstance(item, Lost):
+                    left = quota[i] - per_worker[i]
+                    if bk.replaces_lost and losses[i] < MAX_REPLACEMENTS_PER_WORKER and left > 0:
+                        losses[i] += 1
+                        on_replaced(i, item.message)
+                        st.start(i, _worker_stream, (spec_dict, left, seeds[i].spawn(1)[0], i, config, world,
+                                                     per_worker[i]), name=f"explore:w{i}:g{losses[i]}")
+                        continue
+                    handle(WorkerEvent("lost", i, message=item.message))
                     return
-                if ev.kind == "done":
-                    del conns[r]
-                    r.close()
-                elif not handle(ev):
-                    return
-    finally:
-        for pr in procs.values():
-            if pr.is_alive():
-                pr.terminate()
-        for pr in procs.values():
-            pr.join(timeout=5)
-        for r in conns:
-            r.close()
+                for ev in item:
+                    if ev.kind != "done" and not handle(ev):
+                        return
+

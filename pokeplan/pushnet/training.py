@@ -76,67 +76,91 @@ def random_object(rng: np.random.Generator, index: int = 0) -> ObjectSpec:
 
 
 def collect(sequences: int, out, seed: int = 0, steps: int = 10, scale: float = 0.003,
-            progress: Callable[[int], None] | None = None, world=None) -> dict:
+            progress: Callable[[int], None] | None = None, world=None, backend=None,
+            address: str | None = None, workers: int = 1) -> dict:
     """Push random objects for ``sequences`` sequences of ``steps`` pushes; write ``out`` (.npz).
 
     ``world``: a world factory (see :mod:`pokeplan.worlds`), called once per sequence with
     that sequence's random object; None is PyBullet. A world that cannot reset starts each
     object where it is and cannot recover a lost one (the collection stops with its error).
+
+    Sequence ``i`` draws its object, start and pushes from ``SeedSequence([seed, i])``, so
+    the file depends only on ``seed``, ``sequences``, ``steps`` and ``scale``: ``workers``
+    sequences run at a time on ``backend`` ("local" processes or "ray" tasks on the
+    cluster at ``address``; :mod:`pokeplan.backends`) and give the same file. This
+    process writes ``out``; ``progress(i)`` is called as each sequence arrives.
     """
-    import contextlib
-
-    from ..worlds import ObjectLost, PushWorld, ResetUnavailable, check_world, load_factory
-
-    factory = None if world is None else load_factory(world)
+    from ..backends import backend as get_backend, portable_ref
 
     sequences = integer(sequences, "sequences", 1, 1_000_000)
     steps = integer(steps, "steps", 1, 1000)
     seed = validate_seed(seed)
     number(scale, "scale", 0.0005, 0.05, unit="m per pixel")
+    workers = integer(workers, "workers", 1, 1024)
     check_output(out, (), "out")
-    rng = np.random.default_rng(seed)
+    if world is not None:
+        from ..worlds import load_factory
+
+        load_factory(world)  # a reference that does not resolve fails here, in one line
+    bk = get_backend(backend, address)
     max_v = 24
     contours = np.full((sequences, max_v, 2), np.nan)
     coms = np.zeros((sequences, 2))
     poses = np.zeros((sequences, steps + 1, 3))
     actions = np.zeros((sequences, steps, 4))
-    for i in range(sequences):
-        spec = random_object(rng, i)
-        contours[i, :len(spec.contour.vertices)] = spec.contour.vertices
-        coms[i] = spec.com_offset
-        start = (0.0, 0.0, rng.uniform(-np.pi, np.pi))
-        if factory is None:
-            w = PushWorld(spec, start_pose=start)
-        else:
-            w = check_world(factory(spec, None, int(rng.integers(2**31)), False))
-            with contextlib.suppress(ResetUnavailable):
-                w.reset(start)
-        radius = float(getattr(w, "pusher_radius", None) or w.config.pusher_radius)
-        clearance = float(getattr(w, "clearance", None) or w.config.clearance)
-        with contextlib.closing(w) as world:
-            pose = np.asarray(world.observe(), float)
-            poses[i, 0] = pose
-            for t in range(steps):
-                view = MaskView((float(pose[0]), float(pose[1])), scale)
-                mask = render_mask(spec, pose, view)
-                while True:
-                    a = sample_actions(mask, 1, rng)[0]
-                    c = pixel_actions_to_controls(spec, pose, a[None], view)[0]
-                    if np.isfinite(c[0]) and c[2] > 1e-3:
-                        break
-                try:
-                    world.execute(spec.push_at(pose, c, radius, clearance))
-                except ObjectLost:  # tipped or lost: put it back where it was and record no motion
-                    world.reset(pose)
-                pose = np.asarray(world.observe(), float)
-                actions[i, t] = a
-                poses[i, t + 1] = pose
+    jobs = [(i, seed, steps, scale, portable_ref(world) if bk.name != "local" else world) for i in range(sequences)]
+    for i, contour, com, seq_poses, seq_actions in bk.map_unordered(_collect_sequence, jobs, workers):
+        contours[i, :len(contour)] = contour
+        coms[i], poses[i], actions[i] = com, seq_poses, seq_actions
         if progress is not None:
             progress(i)
     data = {"contours": contours, "coms": coms, "poses": poses, "actions": actions,
-            "meta": np.array(json.dumps({"seed": seed, "steps": steps, "scale": scale, "format": 1}))}
+            "meta": np.array(json.dumps({"seed": seed, "steps": steps, "scale": scale, "format": 1,
+                                         "seeding": "SeedSequence([seed, sequence])"}))}
     atomic_write(out, lambda fh: np.savez_compressed(fh, **data))
     return data
+
+
+def _collect_sequence(job):
+    """One sequence (a backend job): ``(i, contour, com, poses (steps + 1, 3), actions (steps, 4))``."""
+    import contextlib
+
+    from ..worlds import ObjectLost, PushWorld, ResetUnavailable, check_world, load_factory
+
+    i, seed, steps, scale, world = job
+    rng = np.random.default_rng(np.random.SeedSequence([seed, i]))
+    factory = None if world is None else load_factory(world)
+    spec = random_object(rng, i)
+    poses = np.zeros((steps + 1, 3))
+    actions = np.zeros((steps, 4))
+    start = (0.0, 0.0, rng.uniform(-np.pi, np.pi))
+    if factory is None:
+        w = PushWorld(spec, start_pose=start)
+    else:
+        w = check_world(factory(spec, None, int(rng.integers(2**31)), False))
+        with contextlib.suppress(ResetUnavailable):
+            w.reset(start)
+    radius = float(getattr(w, "pusher_radius", None) or w.config.pusher_radius)
+    clearance = float(getattr(w, "clearance", None) or w.config.clearance)
+    with contextlib.closing(w) as world_:
+        pose = np.asarray(world_.observe(), float)
+        poses[0] = pose
+        for t in range(steps):
+            view = MaskView((float(pose[0]), float(pose[1])), scale)
+            mask = render_mask(spec, pose, view)
+            while True:
+                a = sample_actions(mask, 1, rng)[0]
+                c = pixel_actions_to_controls(spec, pose, a[None], view)[0]
+                if np.isfinite(c[0]) and c[2] > 1e-3:
+                    break
+            try:
+                world_.execute(spec.push_at(pose, c, radius, clearance))
+            except ObjectLost:  # tipped or lost: put it back where it was and record no motion
+                world_.reset(pose)
+            pose = np.asarray(world_.observe(), float)
+            actions[t] = a
+            poses[t + 1] = pose
+    return i, spec.contour.vertices, np.asarray(spec.com_offset, float), poses, actions
 
 
 MAX_SEQUENCE_FILE_BYTES = 4 << 30
