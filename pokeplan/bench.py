@@ -34,8 +34,8 @@ from .scene import Scene, load_scene
 __all__ = ["simulate_run", "simulated_object", "policy_name", "Trial", "make_trials", "run_trial", "run_bench",
            "tables", "TOLERANCES", "SCENE_QUERIES", "DEFAULT_OBJECTS", "POLICIES", "TASKS"]
 
-POLICIES = ("kayser", "grp", "pushnet", "kayser_pushnet", "kayser_opt", "kayser_opt_all", "hermans")
-REACTIVE_POLICIES = ("grp", "pushnet", "hermans")  # no planner: a policy's next push from the observed pose
+POLICIES = ("kayser", "grp", "pushnet", "kayser_pushnet", "kayser_opt", "kayser_opt_all", "hermans", "omrcen")
+REACTIVE_POLICIES = ("grp", "pushnet", "hermans", "omrcen")  # no planner: a policy's next push from the observed pose
 PLANNING_POLICIES = ("kayser", "kayser_pushnet", "kayser_opt", "kayser_opt_all")
 # the Kayser policies whose plans the anytime optimiser improves: ExecutionOptions.optimize
 OPTIMIZING = {"kayser_opt": "first", "kayser_opt_all": "all"}
@@ -133,8 +133,9 @@ def simulate_run(goal, start=(0.0, 0.0, 0.0), object_name: str | None = None, mo
         policy: "kayser" (plan, follow, replan on deviation), "grp", "pushnet" (the Push-Net greedy
             policy), "kayser_pushnet" (the Kayser planner with Push-Net ranking its candidates),
             "kayser_opt" (the first plan optimised, :attr:`ExecutionOptions.optimize` "first"; the
-            replans are fast first solutions), "kayser_opt_all" (every plan optimised) or "hermans"
-            (Hermans et al.'s learned contacts and feedback pushes, :mod:`pokeplan.hermans`).
+            replans are fast first solutions), "kayser_opt_all" (every plan optimised), "hermans"
+            (Hermans et al.'s learned contacts and feedback pushes, :mod:`pokeplan.hermans`) or
+            "omrcen" (Omrčen et al.'s retina network and inverse problem, :mod:`pokeplan.omrcen`).
         task: for GRP and Push-Net, which dimensions they work on. on_frame: receives an RGB frame
             after each push (worlds with ``render()`` only). pushnet: a Push-Net file or loaded
             network for the Push-Net policies.
@@ -233,6 +234,11 @@ def simulate_run(goal, start=(0.0, 0.0, 0.0), object_name: str | None = None, mo
 
             reactive = HermansPolicy(spec, task, model=_baseline_model("hermans"),
                                      position_tolerance=min(tol[0], 0.05))
+        elif policy == "omrcen":
+            from .omrcen import OmrcenPolicy
+
+            reactive = OmrcenPolicy(spec, task, model=_baseline_model("omrcen"), position_tolerance=min(tol[0], 0.05),
+                                    overhang=overhang)
         else:
             reactive = GreedyReactivePolicy(spec, task, position_tolerance=min(tol[0], 0.05))
         return run_policy(reactive, sim.observe, sim.execute, region_goal, success, options.max_pushes, seed)
@@ -250,6 +256,10 @@ def _baseline_model(name: str):
             from .hermans import load_hermans_model
 
             _BASELINE_MODELS[name] = load_hermans_model(None)
+        elif name == "omrcen":
+            from .omrcen import load_default_model
+
+            _BASELINE_MODELS[name] = load_default_model()
     return _BASELINE_MODELS[name]
 
 

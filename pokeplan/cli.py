@@ -738,8 +738,9 @@ def plan(goal, overhang, com_margin, start, model_name, scene, planner_name, tim
 @click.option("--object", "object_name", default=None, help="Simulated object [default: the model's].")
 @click.option("--model", "model_name", default="box_uniform", show_default=True, help="Model name or file.")
 @click.option("--scene", type=click.Path(), default=None, help="Scene name or TOML file.")
-@click.option("--policy", type=click.Choice(["kayser", "grp", "pushnet", "hermans"]), default="kayser",
-              show_default=True, help="hermans: Hermans et al.'s learned contacts and feedback pushes.")
+@click.option("--policy", type=click.Choice(["kayser", "grp", "pushnet", "hermans", "omrcen"]), default="kayser",
+              show_default=True, help="hermans: Hermans et al.'s learned contacts and feedback pushes; omrcen: "
+                                      "Omrčen et al.'s retina network (goal location, or over the edge).")
 @click.option("--scorer", type=click.Choice(["model", "pushnet"]), default="model", show_default=True,
               help="For --policy kayser: what ranks the planner's candidates.")
 @click.option("--pushnet", "pushnet_path", type=click.Path(), default=None,
@@ -835,7 +836,7 @@ def run_cmd(goal, overhang, com_margin, start, object_name, model_name, scene, p
 @click.option("--objects", default=None, help="NAME or NAME:MODEL, comma separated [default: the benchmark set].")
 @click.option("--policies", default="kayser,grp", show_default=True,
               help="kayser, grp, pushnet, kayser_pushnet (these two need --pushnet), kayser_opt (first plan "
-                   "optimised), kayser_opt_all (every plan optimised), hermans.")
+                   "optimised), kayser_opt_all (every plan optimised), hermans, omrcen.")
 @click.option("--pushnet", "pushnet_path", type=click.Path(), default=None, help="Push-Net weights.")
 @click.option("--trials", "n_trials", default=20, show_default=True, type=int, help="Trials per task and object.")
 @click.option("--scenes", default="", help="Obstacle scenes too: wall_gap,u_trap,clutter.")

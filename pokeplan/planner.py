@@ -368,6 +368,8 @@ class Planner:
         # nearer the open edge than the margin but still on the table: the first push must fix that
         if not (touching_allowed and bool(exact.in_workspace(start, com_margin=0.0)[0])):
             self.check_pose(start, "start", exact)
+            # a start free of the real obstacles but within the margin: the first push must leave it
+            touching_allowed = self.planner_name == "kayser" and (touching_allowed or not checker.pose_valid(start))
         if isinstance(goal, OverhangGoal):
             region = goal
         else:

@@ -62,7 +62,9 @@ def test_malformed_toml_and_bad_mesh(tmp_path):
     mesh = tmp_path / "mesh.toml"
     mesh.write_text('shape = "mesh"\nfile = "m.obj"\nmass = 0.2\nfriction = 0.4\n')
     res = run("explore", "--object", mesh, "--out", tmp_path / "d.sqlite")
-    assert res.exit_code == 2 and "mesh" in res.output
+    lines = [ln for ln in res.output.splitlines() if ln.strip()]
+    assert res.exit_code == 2 and len(lines) == 1, res.output
+    assert lines[0].startswith("pokeplan: error:") and "has no usable vertices" in lines[0]
     assert not (tmp_path / "d.sqlite").exists()
 
 

@@ -153,6 +153,15 @@ def test_cli_bench_quick_writes_tables_and_resumes(tmp_path):
     assert res.exit_code == 0, res.output
     rows = (tmp_path / "rows.jsonl").read_text().splitlines()
     assert len(rows) == 2 * 2 * 2  # objects x trials x policies
+    # run_trial turns errors into rows: the trials must really have run and reached their goals
+    parsed = [json.loads(r) for r in rows]
+    assert {(r["object"], r["policy"]) for r in parsed} == {(o, p) for o in ("box_uniform", "box_biased")
+                                                           for p in ("kayser", "grp")}
+    for r in parsed:
+        assert "error" not in r, r
+        assert r["success"] is True and r["reason"] == "goal_reached" and r["pushes"] >= 1, r
+        # reposition with the Push-Net tolerance (5 cm): checked here from the final pose itself
+        assert math.hypot(r["final_pose"][0] - r["goal"][0], r["final_pose"][1] - r["goal"][1]) < 0.05, r
     text = (tmp_path / "tables.md").read_text()
     assert "reposition" in text and "kayser" in text and "grp" in text
     res = CliRunner().invoke(main, args)  # resume: nothing left to run

@@ -142,7 +142,7 @@ def test_polygon_and_mesh_specs(tmp_path):
     ('shape = "polygon"\npoints = [[0,0],[0.1,0],[0.2,0]]\nheight = 0.03\nmass = 1\nfriction = 0.5\n', "degenerate"),
     ('shape = "box"\nsize = [0.1, 0.1, 0.1]\nmass = 1\nfriction = 0.5\ncom_offset = [0.2, 0]\n', "outside the contour"),
     ('shape = "mesh"\nfile = "missing.obj"\nmass = 1\nfriction = 0.5\n', "does not exist"),
-    ('shape = "mesh"\nfile = "junk.obj"\nmass = 1\nfriction = 0.5\n', "mesh"),
+    ('shape = "mesh"\nfile = "junk.obj"\nmass = 1\nfriction = 0.5\n', "has no usable vertices"),
 ])
 def test_bad_specs(tmp_path, text, msg):
     (tmp_path / "junk.obj").write_text("this is not\na mesh\n")

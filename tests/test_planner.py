@@ -2,7 +2,6 @@
 
 import json
 import math
-import time
 
 import numpy as np
 import pytest
@@ -124,13 +123,26 @@ def test_stock_rrt_solves_an_easy_query(model, spec):
     assert plan.tree_size > 1
 
 
-def test_unreachable_goal_is_approximate_within_the_time_limit(model):
-    ring = (Obstacle.box((0.3, 0.12), (0.24, 0.02)), Obstacle.box((0.3, -0.12), (0.24, 0.02)),
-            Obstacle.box((0.19, 0.0), (0.02, 0.26)), Obstacle.box((0.41, 0.0), (0.02, 0.26)))
-    t0 = time.perf_counter()
-    plan = Planner(model, Scene(obstacles=ring)).plan((0, 0, 0), (0.3, 0.0, 0.0), time_limit=1.0, seed=0)
-    assert time.perf_counter() - t0 < 2.0
-    assert plan.status == "approximate" and plan.goal_distance > 0
+RING = (Obstacle.box((0.3, 0.12), (0.24, 0.02)), Obstacle.box((0.3, -0.12), (0.24, 0.02)),
+        Obstacle.box((0.19, 0.0), (0.02, 0.26)), Obstacle.box((0.41, 0.0), (0.02, 0.26)))
+
+
+@pytest.mark.parametrize("budget", [{"max_nodes": 120}, {"max_iterations": 150}])
+def test_unreachable_goal_is_approximate_within_the_budget(model, budget):
+    """A goal inside a closed ring: the search uses up its node or iteration budget, never enters the
+    ring, and returns the tree node closest to the goal (status approximate)."""
+    plan = Planner(model, Scene(obstacles=RING), **budget).plan((0, 0, 0), (0.3, 0.0, 0.0), time_limit=60,
+                                                                  seed=0)
+    assert plan.status == "approximate" and not plan.success and plan.goal_distance > 0.05
+    if "max_nodes" in budget:
+        assert plan.tree_size == budget["max_nodes"]
+    else:  # one extension per iteration, at most one node each
+        assert 0.5 * budget["max_iterations"] < plan.tree_size <= budget["max_iterations"] + 1
+    inside = (np.abs(plan.tree_states[:, 0] - 0.3) < 0.1) & (np.abs(plan.tree_states[:, 1]) < 0.11)
+    assert not inside.any()
+    d = GoalRegion((0.3, 0.0, 0.0)).distance(plan.tree_states, 0.1)  # the default orientation_weight
+    assert np.allclose(plan.poses[-1], plan.tree_states[int(np.argmin(d))])
+    assert plan.goal_distance == pytest.approx(float(d.min()))
 
 
 def test_bad_queries(model):
@@ -329,3 +341,101 @@ def test_goal_angles_are_wrapped_and_absurd_ones_refused(model):
     assert plan.goal[2] == pytest.approx(0.3)
     with pytest.raises(InvalidArgument, match="not a plausible angle"):
         planner.plan((0.0, 0.0, 0.0), (0.2, 0.0, 1e300))
+
+
+# --- shortening, margins, a start against a wall, the other stock planners ------------------------------
+def _min_distance(spec, scene, poses):
+    """The smallest FCL distance from the object (a box) at any of ``poses`` to any obstacle."""
+    import fcl
+
+    world = _fcl_world(scene)
+    return min(fcl.distance(_object_at(spec, p), ob, fcl.DistanceRequest(), fcl.DistanceResult())
+               for p in poses for ob in world)
+
+
+def _interpolated(poses, n=11):
+    out = []
+    for a, b in zip(poses[:-1], poses[1:]):
+        for t in np.linspace(0, 1, n):
+            out.append([a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1]), a[2] + t * se2.angle_difference(b[2], a[2])])
+    return np.array(out)
+
+
+def test_shortening_gives_valid_plans_never_longer_than_the_first_solution(model, spec):
+    scene = load_scene("clutter")
+    start, goal = (-0.3, -0.2, 0.0), (0.3, 0.2, math.pi / 2)
+    on, off = Planner(model, scene, max_iterations=3000), Planner(model, scene, max_iterations=3000, shortcut=False)
+    shorter = 0
+    for seed in (0, 2, 3):
+        a, b = on.plan(start, goal, time_limit=60, seed=seed), off.plan(start, goal, time_limit=60, seed=seed)
+        assert a.status == b.status == "exact"
+        # the same search up to the first solution; without shortcut that is the plan
+        assert a.first_solution_pushes == b.first_solution_pushes == b.num_pushes
+        assert 1 <= a.num_pushes <= a.first_solution_pushes
+        shorter += a.num_pushes < a.first_solution_pushes
+        # the shortened plan is the model's own prediction of its pushes and reaches the goal region
+        poses = replay(model, spec, a)
+        assert np.allclose(poses, a.poses, atol=1e-6) and GoalRegion(goal).contains(poses[-1:])[0]
+        # and it is collision-free (independent FCL boxes) all along
+        assert _min_distance(spec, scene, _interpolated(a.poses)) > 0
+    assert shorter >= 2  # the shortening does shorten the wandering first solutions
+
+
+def test_plans_keep_the_obstacle_margin_but_start_and_goal_may_lie_within_it(model, spec):
+    import fcl
+
+    scene = load_scene("wall_gap")
+    margin = 0.02
+    # start and goal 1 cm from the walls: inside the margin, but free of the real obstacles
+    start, goal = (-0.08, 0.0, 0.0), (0.08, -0.05, 0.0)
+    assert 0.005 < _min_distance(spec, scene, [start]) < margin and 0.005 < _min_distance(spec, scene, [goal]) < margin
+    planner = Planner(model, scene, obstacle_margin=margin, max_iterations=4000)
+    plan = planner.plan(start, goal, time_limit=60, seed=0)
+    assert plan.status == "exact" and plan.num_pushes >= 2
+    # every pose between the first and the last keeps the margin (tested at the nodes; the planner
+    # interpolates every 5 mm, so in between a millimetre less)
+    assert _min_distance(spec, scene, plan.poses[1:-1]) >= margin - 1e-4
+    assert _min_distance(spec, scene, _interpolated(plan.poses[1:-1])) >= margin - 0.003
+    world = _fcl_world(scene)
+    for p in plan.prepush_world:  # the pusher's approach point keeps it too
+        pusher = fcl.CollisionObject(fcl.Cylinder(0.01, 0.05), fcl.Transform(np.array([p[0], p[1], 0.025])))
+        assert min(fcl.distance(pusher, ob, fcl.DistanceRequest(), fcl.DistanceResult()) for ob in world) >= margin - 1e-4
+    # without a margin the same query's plans come closer to the walls
+    near = Planner(model, scene, obstacle_margin=0.0, max_iterations=4000)
+    closest = [_min_distance(spec, scene, near.plan(start, goal, time_limit=60, seed=s).poses[1:-1]) for s in range(3)]
+    assert min(closest) < margin - 0.002
+    # the default 5 mm margin: a start 3 mm from the wall (an executed push ended a little off its
+    # prediction) is accepted, and the plan's first push leaves it
+    plan = Planner(model, scene, max_iterations=2000).plan((-0.073, 0.0, 0.0), (-0.25, 0.0, 0.0), time_limit=60, seed=0)
+    assert plan.status == "exact" and _min_distance(spec, scene, plan.poses[1:]) >= 0.005 - 1e-4
+    # a start touching the real wall is still refused
+    with pytest.raises(PlanningError, match="start pose .* collides with obstacle 'wall south'"):
+        planner.plan((-0.065, 0.0, 0.0), goal)
+
+
+def test_a_replan_from_against_a_wall_starts_with_a_push_that_leaves_it(model, spec):
+    scene = load_scene("wall_gap")
+    start, goal = (-0.069, -0.1, 0.0), (-0.25, 0.0, 0.0)  # the box's +x face 1 mm into the south wall
+    assert _min_distance(spec, scene, [start]) <= 0
+    planner = Planner(model, scene, max_iterations=3000)
+    with pytest.raises(PlanningError, match="start pose .* collides with obstacle 'wall south'"):
+        planner.plan(start, goal, seed=0)
+    for seed in range(3):
+        plan = planner.plan(start, goal, time_limit=60, seed=seed, start_may_touch=True)
+        assert plan.status == "exact" and np.allclose(plan.poses[0], start)
+        # the first push ends off the wall, and everything after it is free
+        assert _min_distance(spec, scene, plan.poses[1:]) > 0
+        assert planner.exact_checker.poses_valid(plan.poses[1:]).all()
+        assert _min_distance(spec, scene, _interpolated(plan.poses[1:])) > 0
+
+
+@pytest.mark.parametrize("name", ["kpiece", "est"])
+def test_stock_kpiece_and_est_solve_an_easy_query(model, spec, name):
+    planner = Planner(model, planner=name, position_tolerance=0.04, orientation_tolerance=0.4)
+    plan = planner.plan((0, 0, 0), (0.1, 0.0, 0.0), time_limit=30, seed=0)
+    assert plan.status == "exact" and plan.planner == name and plan.num_pushes >= 1
+    assert plan.first_solution_pushes == -1  # the Kayser search's fields stay empty
+    poses = replay(model, spec, plan)
+    assert np.allclose(poses, plan.poses, atol=1e-6)
+    assert GoalRegion((0.1, 0.0, 0.0), 0.04, 0.4).contains(poses[-1:])[0]
+    assert plan.tree_size > 1

@@ -213,8 +213,207 @@ def test_a_tiny_training_run_decreases_the_loss(tmp_path):
     assert (tmp_path / "own.safetensors.ckpt").exists()
     again = pushnet.load(tmp_path / "own.safetensors")
     assert again.variant == "push_net"
-    assert set(evaluate_sim(again, tmp_path / "seq.npz")) == {"transitions", "sim_mae", "spearman_sim_vs_gap"}
+    ev = evaluate_sim(again, tmp_path / "seq.npz")
+    assert set(ev) == {"transitions", "sim_mae", "spearman_sim_vs_gap"}
+    assert ev["transitions"] == 6 * 4 * 3  # sequences x pushes x target pairs (pairs=3)
+    assert np.isfinite(ev["sim_mae"]) and 0 < ev["sim_mae"] < 0.5  # labels lie in [0, 1]
+    assert np.isfinite(ev["spearman_sim_vs_gap"]) and -1 <= ev["spearman_sim_vs_gap"] <= 1
+    # training fitted the labels: an untrained network of the same shapes is further off
+    write_random_network(tmp_path / "untrained.pth.tar", "push_net", seed=4)
+    untrained = evaluate_sim(pushnet.load(tmp_path / "untrained.pth.tar"), tmp_path / "seq.npz")
+    assert ev["sim_mae"] < untrained["sim_mae"]
     # resume continues from the checkpoint without repeating epochs
     more, hist2 = train(tmp_path / "seq.npz", tmp_path / "own.safetensors", TrainConfig(**{**cfg.__dict__, "epochs": 5}),
                         resume=tmp_path / "own.safetensors.ckpt")
     assert [h[0] for h in hist2] == [0, 1, 2, 3, 4]
+
+
+# --- every Push-Net code path on random weights of the published shapes (no ../shared needed) ----------
+from pushnet_fixtures import write_random_network  # noqa: E402
+
+VARIANTS = ("push_net", "push_net_sim", "push_net_nomem")
+
+
+@pytest.fixture(scope="module")
+def random_nets(tmp_path_factory):
+    """Each variant as a legacy checkpoint of random weights (written by the test) and its conversion."""
+    d = tmp_path_factory.mktemp("random_pushnet")
+    out = {}
+    for i, variant in enumerate(VARIANTS):
+        write_random_network(d / f"{variant}.pth.tar", variant, seed=10 + i)
+        legacy = pushnet.load(d / f"{variant}.pth.tar")
+        converted = pushnet.convert(d / f"{variant}.pth.tar", d / f"{variant}.safetensors")
+        out[variant] = (legacy, pushnet.load(d / f"{variant}.safetensors"), converted, d)
+    return out
+
+
+@pytest.fixture(scope="module")
+def masks_and_actions():
+    spec = load_object("box_uniform")
+    view = MaskView(centre=(0.0, 0.0))
+    cur = render_mask(spec, (0.0, 0.0, 0.0), view)
+    goal = render_mask(spec, (0.025, 0.0, np.radians(5)), view)
+    actions = sample_actions(cur, 40, np.random.default_rng(0))
+    return cur, goal, actions
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_random_network_scores_states_and_converted_file_agree(variant, random_nets, masks_and_actions):
+    legacy, converted, returned, _ = random_nets[variant]
+    cur, goal, actions = masks_and_actions
+    assert legacy.variant == converted.variant == returned.variant == variant
+    r = legacy.score(cur, goal, actions)
+    assert r.sim.shape == (40, 3) and np.all(np.isfinite(r.sim))
+    assert (r.com is not None) == (variant == "push_net") == legacy.has_com
+    if r.com is not None:
+        assert r.com.shape == (40, 2) and np.all(np.isfinite(r.com))
+    assert np.ptp(r.sim, axis=0).min() > 0  # the candidates are told apart
+    # the converted file is the same network: identical outputs and states
+    rc = converted.score(cur, goal, actions)
+    assert np.array_equal(rc.sim, r.sim) and (r.com is None or np.array_equal(rc.com, r.com))
+    # each candidate is scored on its own: a subset (in another order) gives the same rows
+    sub = [7, 3, 31]
+    rs = legacy.score(cur, goal, actions[sub])
+    assert np.allclose(rs.sim, r.sim[sub], atol=1e-6)
+    if variant == "push_net_nomem":
+        assert r.state_after(5) is None
+        # no memory: the same masks give the same scores whatever came before
+        assert np.array_equal(legacy.score(goal, goal, actions).sim, legacy.score(goal, goal, actions, None).sim)
+        return
+    # the state after candidate i is the state candidate i alone leaves
+    h, c = r.state_after(5)
+    h1, c1 = legacy.score(cur, goal, actions[5:6]).state_after(0)
+    assert h.shape == c.shape == (1, 1, 80) or h.shape[-1] == 80
+    assert np.allclose(h.numpy(), h1.numpy(), atol=1e-6) and np.allclose(c.numpy(), c1.numpy(), atol=1e-6)
+    assert not np.allclose(h.numpy(), r.state_after(6)[0].numpy())
+    # the memory matters: the next step scores differently from a fresh start, identically in both files
+    after = legacy.score(goal, goal, actions, state=r.state_after(5))
+    fresh = legacy.score(goal, goal, actions)
+    assert np.max(np.abs(after.sim - fresh.sim)) > 1e-6
+    after_c = converted.score(goal, goal, actions, state=rc.state_after(5))
+    assert np.array_equal(after_c.sim, after.sim)
+    # the state is copied out: scoring on from it does not change it
+    st = r.state_after(5)
+    before = st[0].clone()
+    legacy.score(goal, goal, actions, state=st)
+    assert np.array_equal(st[0].numpy(), before.numpy())
+
+
+def test_random_network_score_contract_errors(random_nets, masks_and_actions):
+    net = random_nets["push_net"][0]
+    cur, goal, _ = masks_and_actions
+    with pytest.raises(PokeplanError, match="106 x 128"):
+        net.score(np.zeros((128, 106), np.uint8), goal, [[0, 0, 1, 1]])
+    with pytest.raises(PokeplanError, match=r"shape \(N, 4\)"):
+        net.score(cur, goal, [[0, 0, 1]])
+    with pytest.raises(PokeplanError, match="state must be None"):
+        net.score(cur, goal, [[0, 0, 1, 1]], state=("h", "c"))
+    with pytest.raises(PokeplanError, match="values 0..255"):
+        net.score(cur * 2.0, goal, [[0, 0, 1, 1]])
+
+
+def test_random_network_cli_import_writes_the_same_weights(random_nets, tmp_path):
+    legacy, _, _, d = random_nets["push_net_sim"]
+    res = CliRunner().invoke(main, ["pushnet", "import", str(d / "push_net_sim.pth.tar"), "--out",
+                                    str(tmp_path / "cli.safetensors")])
+    assert res.exit_code == 0, res.output
+    back = pushnet.load(tmp_path / "cli.safetensors")
+    assert back.variant == "push_net_sim" and back.meta["arch"].endswith("_sim")
+    assert set(back._state_dict) == set(legacy._state_dict)
+    assert all(np.array_equal(back._state_dict[k], legacy._state_dict[k]) for k in legacy._state_dict)
+
+
+class _Recording:
+    """A Push-Net that records every score call (the inputs and the result)."""
+
+    def __init__(self, net):
+        self.net, self.variant, self.calls = net, net.variant, []
+
+    def score(self, cur, goal, actions, state=None):
+        res = self.net.score(cur, goal, actions, state)
+        self.calls.append((np.array(actions), state, res))
+        return res
+
+
+@pytest.mark.parametrize("task", ["both", "reposition", "reorient"])
+def test_the_policy_executes_the_candidate_with_the_smallest_task_sim(task, random_nets):
+    from pokeplan.pushnet.policy import PushNetPolicy, intermediate_target
+
+    spec = load_object("box_uniform")
+    rec = _Recording(random_nets["push_net"][0])
+    policy = PushNetPolicy(rec, spec, task=task, candidates=120, batch=50, seed=1)
+    dims = {"both": [0, 1, 2], "reposition": [1, 2], "reorient": [0]}[task]
+    pose, goal = np.array([0.0, 0.0, 0.0]), (0.2, 0.1, 1.0)
+    prev_state = None
+    for step in range(2):
+        rec.calls.clear()
+        push, target = policy.next_push(pose, goal)
+        assert np.allclose(target, intermediate_target(pose, goal, task))
+        assert len(rec.calls) >= 2  # candidates scored in batches of 50 ...
+        assert all(len(a) <= 50 for a, _, _ in rec.calls)
+        states = [s for _, s, _ in rec.calls]  # ... all from the same, fixed LSTM state
+        assert all(s is prev_state for s in states)  # None at the first step
+        assert (prev_state is None) == (step == 0)
+        # the executed push is the overall best candidate for the task's dimensions
+        scores = np.concatenate([r.sim[:, dims].sum(axis=1) for _, _, r in rec.calls])
+        actions = np.concatenate([a for a, _, _ in rec.calls])
+        best = int(np.argmin(scores))
+        view = MaskView((float(pose[0]), float(pose[1])))
+        expected = pixel_actions_to_controls(spec, pose, actions[best:best + 1], view)[0]
+        assert np.allclose(push.control, expected)
+        # the LSTM state advanced with that candidate
+        offsets = np.cumsum([0] + [len(a) for a, _, _ in rec.calls])
+        b = int(np.searchsorted(offsets, best, side="right") - 1)
+        h, c = rec.calls[b][2].state_after(best - offsets[b])
+        assert np.array_equal(policy.state[0].numpy(), h.numpy()) and np.array_equal(policy.state[1].numpy(), c.numpy())
+        prev_state = policy.state
+        pose = pose + np.array([0.01, 0.0, 0.02])
+
+
+def test_the_policy_and_the_scorer_run_closed_loop_on_random_weights(random_nets):
+    """The greedy policy and the Kayser planner with Push-Net ranking run end to end (a random
+    network promises no progress, only well-formed pushes)."""
+    import math
+
+    from pokeplan.bench import simulate_run
+    from pokeplan.execute import ExecutionOptions
+    from pokeplan.pushnet.policy import PushNetScorer
+
+    net = random_nets["push_net"][0]
+    rec = simulate_run((0.1, 0.0, 0.0), (0.0, 0.0, 0.0), "box_uniform", "box_uniform", None, "pushnet", "reposition",
+                       success_tolerance=(0.02, math.pi), pushnet=net, options=ExecutionOptions(max_pushes=2))
+    assert rec.num_pushes == 2 and np.all(np.isfinite(rec.final_pose))
+    moved = np.hypot(rec.final_pose[0], rec.final_pose[1])
+    assert moved > 1e-3  # the pushes touched the object
+    # in the planner's extension the child is the candidate the scorer ranks lowest (no contact
+    # penalty, the free table: every candidate is valid)
+    from pokeplan.collision import CollisionChecker
+    from pokeplan.scene import Scene
+    from pokeplan.search import GoalRegion, PlannerOptions, SearchProblem, Tree
+    from pokeplan.search.extend import Extender
+
+    spec = load_object("box_uniform")
+    scorer = PushNetScorer(net, spec)
+    seen = []
+    original = scorer.rank
+    scorer.rank = lambda pose, target, controls: seen.append((np.array(controls), original(pose, target, controls))) \
+        or seen[-1][1]
+    o = PlannerOptions(scorer=scorer, contact_weight=0.0, k=16)
+    pr = SearchProblem(planner_model(), spec, CollisionChecker(Scene(), spec, o.pusher_radius, o.clearance),
+                       (0.0, 0.0, 0.0), GoalRegion((0.2, 0.0, 0.0)), o)
+    tree = Tree(pr.start, pr.incoming_control, pr.incoming_end)
+    ext = Extender(pr, np.random.default_rng(0))
+    for target in ((0.2, 0.0, 0.0), (0.0, 0.2, 1.0), (-0.2, -0.1, -1.0)):
+        child = ext.extend(tree, 0, target)
+        controls, ranks = seen[-1]
+        assert child > 0 and ranks.shape == (16,) and np.all(np.isfinite(ranks))
+        assert np.array_equal(tree.controls[child], controls[np.argmin(ranks)])
+    assert scorer.state is None
+    scorer.advance((0.0, 0.0, 0.0), tree.controls[1])
+    assert scorer.state is not None and scorer.state[0].shape[-1] == 80
+
+
+def planner_model():
+    from pokeplan.model import load_model
+
+    return load_model("box_uniform")

@@ -118,3 +118,24 @@ def test_cone_friction_is_less_yaw_dependent_than_pyramid():
                                         for u in controls[1:]]))
         gap[model] = float(np.mean(np.hypot(*(outs[0][:, :2] - outs[1][:, :2]).T)))
     assert gap["cone"] < gap["pyramid"]
+
+
+@pytest.mark.parametrize("kind", [None, "box", "cylinder", "polygon"])
+def test_add_scene_obstacles_of_every_kind_stop_the_object(kind):
+    """Push the box +y for 10 cm (free, its centre ends near y = 0.10); an obstacle of each kind whose
+    near side is at y = 0.07 stops it with its far edge (y + 0.03) at that side."""
+    from pokeplan.scene import Obstacle, Scene
+
+    obstacle = {"box": lambda: Obstacle.box((0.0, 0.08), (0.2, 0.02)),
+                "cylinder": lambda: Obstacle.cylinder((0.0, 0.10), 0.03),
+                "polygon": lambda: Obstacle.polygon([(-0.1, 0.07), (0.1, 0.07), (0.0, 0.12)])}
+    with PushWorld(load_object("box_uniform")) as w:
+        ids = w.add_scene(Scene(obstacles=[obstacle[kind]()] if kind else []))
+        assert len(ids) == (1 if kind else 0)
+        r = w.push_world((0.0, -0.045), (0.0, 0.06))
+        y = r.pose_after[1]
+        if kind is None:
+            assert y > 0.08
+        else:
+            assert 0.03 < y < 0.045 and y + 0.03 < 0.07 + 0.003  # stopped at the obstacle, not through it
+            assert abs(r.pose_after[0]) < 0.02
