@@ -620,6 +620,17 @@ def _plan_table(plan) -> str:
     return "\n".join(lines)
 
 
+def _goal_options(f):
+    """``--goal`` or ``--overhang EDGE,o`` (with ``--com-margin``): the goal of plan and run."""
+    f = click.option("--com-margin", default=0.02, show_default=True, type=float,
+                     help="With --overhang: how far (m) the centre of mass stays inside the edge.")(f)
+    f = click.option("--overhang", default=None,
+                     help="Instead of --goal: EDGE,o — the footprint overhangs workspace edge EDGE (+x, -x, +y, -y) "
+                          "by at least o m, its centre of mass at least --com-margin inside (for grasping at the "
+                          "edge).")(f)
+    return click.option("--goal", default=None, help="Goal pose x,y,theta (m, m, rad; or e.g. 90deg).")(f)
+
+
 def _contact_prior_option(f):
     """``--contact-prior uniform|hermans``: where the Kayser planner draws its candidate contacts."""
     return click.option("--contact-prior", type=click.Choice(["uniform", "hermans"]), default="uniform",
@@ -647,12 +658,7 @@ def _pushnet_scorer(path, model_name):
 
 
 @main.command()
-@click.option("--goal", default=None, help="Goal pose x,y,theta (m, m, rad; or e.g. 90deg).")
-@click.option("--overhang", default=None,
-              help="Instead of --goal: EDGE,o — the footprint overhangs workspace edge EDGE (+x, -x, +y, -y) by "
-                   "at least o m, its centre of mass at least --com-margin inside (for grasping at the edge).")
-@click.option("--com-margin", default=0.02, show_default=True, type=float,
-              help="With --overhang: how far (m) the centre of mass stays inside the edge.")
+@_goal_options
 @click.option("--start", default="0,0,0", show_default=True, help="Start pose x,y,theta.")
 @click.option("--model", "model_name", default="box_uniform", show_default=True,
               help="Shipped model name or a .safetensors file.")
@@ -728,12 +734,7 @@ def plan(goal, overhang, com_margin, start, model_name, scene, planner_name, tim
 
 # --- closed loop and benchmark ---------------------------------------------------------
 @main.command("run")
-@click.option("--goal", default=None, help="Goal pose x,y,theta (m, m, rad; or e.g. 90deg).")
-@click.option("--overhang", default=None,
-              help="Instead of --goal: EDGE,o — the footprint overhangs workspace edge EDGE (+x, -x, +y, -y) by "
-                   "at least o m, its centre of mass at least --com-margin inside (for grasping at the edge).")
-@click.option("--com-margin", default=0.02, show_default=True, type=float,
-              help="With --overhang: how far (m) the centre of mass stays inside the edge.")
+@_goal_options
 @click.option("--start", default="0,0,0", show_default=True, help="Start pose x,y,theta.")
 @click.option("--object", "object_name", default=None, help="Simulated object [default: the model's].")
 @click.option("--model", "model_name", default="box_uniform", show_default=True, help="Model name or file.")
@@ -1044,13 +1045,16 @@ def pushnet_collect(sequences, steps, out, seed, workers, world, backend, addres
 @click.option("--lr", default=1e-3, show_default=True, type=float)
 @click.option("--seed", default=0, show_default=True, type=int)
 @click.option("--resume", type=click.Path(), default=None, help="Continue from OUT.ckpt of an earlier run.")
-def pushnet_train(data, out, variant, epochs, batch, pairs, lr, seed, resume):
+@click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True,
+              help="Train on the CPU or a GPU (cuda needs a torch that sees one).")
+def pushnet_train(data, out, variant, epochs, batch, pairs, lr, seed, resume, device):
     """Train Push-Net with the paper's loss on sequences from `pokeplan pushnet collect`."""
     from tqdm import tqdm
 
     from .pushnet.training import TrainConfig, train
 
-    cfg = TrainConfig(variant=variant, epochs=epochs, batch=batch, pairs=pairs, learning_rate=lr, seed=seed)
+    cfg = TrainConfig(variant=variant, epochs=epochs, batch=batch, pairs=pairs, learning_rate=lr, seed=seed,
+                      device=device)
     bar = tqdm(total=epochs, desc="train", unit="epoch", file=sys.stderr, delay=0.5)
 
     def progress(epoch, tr, va):

@@ -226,6 +226,16 @@ def test_a_tiny_training_run_decreases_the_loss(tmp_path):
     more, hist2 = train(tmp_path / "seq.npz", tmp_path / "own.safetensors", TrainConfig(**{**cfg.__dict__, "epochs": 5}),
                         resume=tmp_path / "own.safetensors.ckpt")
     assert [h[0] for h in hist2] == [0, 1, 2, 3, 4]
+    # the device: explicit cpu trains the same; cuda where torch sees no GPU is a one-line error
+    import torch
+
+    cpu, hist_cpu = train(tmp_path / "seq.npz", tmp_path / "cpu.safetensors",
+                          TrainConfig(**{**cfg.__dict__, "device": "cpu"}))
+    assert hist_cpu == history
+    if not torch.cuda.is_available():
+        res = CliRunner().invoke(main, ["pushnet", "train", str(tmp_path / "seq.npz"), "--out",
+                                        str(tmp_path / "gpu.safetensors"), "--epochs", "1", "--device", "cuda"])
+        assert res.exit_code != 0 and "sees no GPU" in res.output and "Traceback" not in res.output
 
 
 # --- every Push-Net code path on random weights of the published shapes (no ../shared needed) ----------

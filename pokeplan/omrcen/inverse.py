@@ -28,9 +28,9 @@ import numpy as np
 from scipy.optimize import minimize
 
 from ..errors import InvalidArgument, InvalidArgumentType
-from ..objects import Contour, ObjectSpec, PushBounds
+from ..objects import Contour, PushBounds
 from ..validate import integer
-from .network import OmrcenNetwork
+from .network import OmrcenNetwork, _contour
 from .retina import retina_images
 
 __all__ = ["InverseSolution", "predicted_outputs", "motion_error", "solve_inverse"]
@@ -56,12 +56,6 @@ class InverseSolution:
     evaluations: int
 
 
-def _contour(obj) -> Contour:
-    if isinstance(obj, ObjectSpec):
-        return obj.contour
-    if isinstance(obj, Contour):
-        return obj
-    raise InvalidArgumentType(f"expected an ObjectSpec or a Contour, got {type(obj).__name__}")
 
 
 def predicted_outputs(net: OmrcenNetwork, contour, s, beta) -> np.ndarray:

@@ -271,10 +271,13 @@ class TrainConfig:
     c3: float = 1.0
     validation: float = 0.2
     seed: int = 0
+    device: str = "cpu"  # "cpu" or "cuda" (a GPU: on a cluster, a worker that has one)
 
     def __post_init__(self):
         from .network import VARIANTS
 
+        if self.device not in ("cpu", "cuda"):
+            raise InvalidArgument(f"device must be 'cpu' or 'cuda', got {self.device!r:.20}")
         if self.variant not in VARIANTS:
             raise InvalidArgument(f"variant must be one of {', '.join(VARIANTS)}, got {self.variant!r:.30}")
         integer(self.epochs, "epochs", 1, 100_000)
@@ -316,8 +319,12 @@ def train(data_path, out, config: TrainConfig | None = None, resume=None,
         raise PokeplanError(f"{data_path} holds {n} sequences; training needs at least 2")
     scale = float(data["meta"].get("scale", 0.003))
     tr, va = _split(n, config.validation, config.seed)
+    if config.device == "cuda" and not torch.cuda.is_available():
+        raise PokeplanError("device cuda: this machine's torch sees no GPU (torch.cuda.is_available() is False); "
+                            "train with device cpu, or on a GPU worker")
+    device = torch.device(config.device)
     torch.manual_seed(config.seed)
-    net = PushNetModule(config.variant)
+    net = PushNetModule(config.variant).to(device)
     opt = torch.optim.Adam(net.parameters(), lr=config.learning_rate)
     start_epoch, history = 0, []
     ckpt_path = Path(str(out) + ".ckpt")
@@ -328,7 +335,7 @@ def train(data_path, out, config: TrainConfig | None = None, resume=None,
     val_tensors = build_tensors(data, va, config.pairs, np.random.default_rng(config.seed + 1), scale, cache)
 
     def loss_of(batch):
-        masks, actions, targets, sim, com = (torch.from_numpy(np.asarray(x)) for x in batch)
+        masks, actions, targets, sim, com = (torch.from_numpy(np.asarray(x)).to(device) for x in batch)
         pred_sim, pred_com = sequence_forward(net, masks.float() / 255.0, actions, targets.float() / 255.0)
         l_sim = ((pred_sim - sim) ** 2).mean()
         if pred_com is None:
@@ -352,12 +359,13 @@ def train(data_path, out, config: TrainConfig | None = None, resume=None,
         with torch.no_grad():
             val = float(loss_of(val_tensors))
         history.append((epoch, total / max(count, 1), val))
-        state = {"model": net.state_dict(), "optimizer": opt.state_dict(), "epoch": torch.tensor(epoch),
+        state = {"model": {k: v.cpu() for k, v in net.state_dict().items()}, "optimizer": opt.state_dict(),
+                 "epoch": torch.tensor(epoch),
                  "history": torch.tensor(history), "variant": config.variant}
         atomic_write(ckpt_path, lambda fh: torch.save(state, fh))
         if progress is not None:
             progress(epoch, total / max(count, 1), val)
-    sd = {k: v.detach().numpy() for k, v in net.state_dict().items()}
+    sd = {k: v.detach().cpu().numpy() for k, v in net.state_dict().items()}
     trained = PushNet(sd, config.variant, {"source": "pokeplan pushnet train", "config": asdict(config),
                                             "data": str(data_path), "history": [list(h) for h in history]})
     trained.save(out)
