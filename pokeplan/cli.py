@@ -909,7 +909,8 @@ def bench(tasks, objects, policies, pushnet_path, n_trials, scenes, scene_object
                         progress=lambda r: bar.update(1), pushnet=pushnet_path, world=world, realism=realism,
                         adapt=adapt, backend=backend, address=address)
     bar.close()
-    text = (f"Settings: world {factory_name(world)}; {realism.describe()}; seed {seed}; "
+    edge = f" (the overhang trials: {bm.EDGE_WORLD}, a table with edges)" if overhang_trials and world is None else ""
+    text = (f"Settings: world {factory_name(world)}{edge}; {realism.describe()}; seed {seed}; "
             f"adaptation {'on' if adapt else 'off'}.\n\n" + bm.tables(rows))
     atomic_write(out_dir / "tables.md", lambda fh: fh.write(text), text=True, what="tables")
     if as_json:
