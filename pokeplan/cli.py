@@ -880,11 +880,9 @@ def bench(tasks, objects, policies, pushnet_path, n_trials, scenes, scene_object
     realism = parse_realism(noise, randomize)
     if realism.active:
         realism.factory(world)  # fail fast: randomisation needs PyBullet
-    if protocol == "pushnet" and (backend != "local" or address is not None):
-        raise click.UsageError("--protocol pushnet runs on the local pool only (--backend local)")
     if protocol == "pushnet":
         return _bench_pushnet_protocol(task_list, objects, policy_list, repeats, seed, models_dir, world, realism,
-                                       pushnet_path, Path(out), as_json, workers, adapt)
+                                       pushnet_path, Path(out), as_json, workers, adapt, backend, address)
     tols = ("pushnet", "tight") if tight else ("pushnet",)
     trial_list = bm.make_trials(task_list, obj_list, n_trials, seed, tols, scene_list,
                                 [o for o in scene_objects.split(",") if o], overhang=overhang_trials)
@@ -942,7 +940,7 @@ def _check_resume_settings(out_dir: Path, settings: dict) -> None:
 
 
 def _bench_pushnet_protocol(tasks, objects, policies, repeats, seed, models_dir, world, realism, pushnet_path,
-                            out_dir, as_json, workers, adapt):
+                            out_dir, as_json, workers, adapt, backend="local", address=None):
     """The protocol's runs, appended to OUT/protocol_rows.jsonl as they finish (a re-run resumes)."""
     from tqdm import tqdm
 
@@ -984,7 +982,8 @@ def _bench_pushnet_protocol(tasks, objects, policies, repeats, seed, models_dir,
             todo = [t for t in trials if (t.key, p) not in done]
             if todo:
                 rows += pp.run_protocol(todo, p, models_dir, world=world, realism=realism, pushnet=pushnet_path,
-                                        progress=record, workers=workers, adapt=adapt)
+                                        progress=record, workers=workers, adapt=adapt, backend=backend,
+                                        address=address)
     finally:
         fh.close()
         bar.close()

@@ -172,8 +172,11 @@ def check_models_dir(policies, models_dir) -> None:
 
 
 def run_protocol(trials, policy: str = "kayser", models_dir=None, max_pushes: int = 25, world=None,
-                 realism=None, pushnet=None, progress=None, workers: int = 1, adapt: bool = False) -> list[dict]:
-    """Run ``trials`` (from :func:`protocol_trials`) for one policy; returns rows in the trials' order.
+                 realism=None, pushnet=None, progress=None, workers: int = 1, adapt: bool = False,
+                 backend=None, address: str | None = None) -> list[dict]:
+    """Run ``trials`` (from :func:`protocol_trials`) for one policy; returns rows in the trials' order
+    (``progress`` sees them as they finish). ``backend`` ("local" or "ray", :mod:`pokeplan.backends`)
+    and ``address`` say where the trials run.
 
     The Kayser policies plan with ``models_dir/NAME.safetensors``, the model of the uniform
     prism NAME; success is Push-Net's criterion (5 cm radius, 10 degrees, ``max_pushes``).
@@ -183,7 +186,7 @@ def run_protocol(trials, policy: str = "kayser", models_dir=None, max_pushes: in
     plans into the region of :func:`pokeplan.bench._planner_tolerance` (tighter than the
     success region, and free in the dimension a task ignores), as the bench does.
     """
-    import multiprocessing as mp
+    from pathlib import Path
 
     from .bench import POLICIES, policy_name
 
@@ -195,25 +198,19 @@ def run_protocol(trials, policy: str = "kayser", models_dir=None, max_pushes: in
     check_models_dir([policy], models_dir)
     if not isinstance(adapt, bool):
         raise InvalidArgumentType(f"adapt must be True or False, got {adapt!r:.20}")
-    jobs = [(t, policy, None if models_dir is None else str(models_dir), max_pushes, world, realism,
+    from .backends import backend as get_backend, portable_ref
+
+    bk = get_backend(backend, address)  # a missing Ray fails here, before anything runs
+    if bk.name != "local":
+        world = portable_ref(world)
+    jobs = [(t, policy, None if models_dir is None else str(Path(models_dir).resolve()), max_pushes, world, realism,
              None if pushnet is None else str(pushnet), adapt) for t in trials]
-    if workers == 1:
-        results = map(_run_one, jobs)
-        pool = None
-    else:
-        pool = mp.get_context("spawn").Pool(workers)
-        results = pool.imap(_run_one, jobs)
-    rows = []
-    try:
-        for row in results:
-            rows.append(row)
-            if progress is not None:
-                progress(row)
-    finally:
-        if pool is not None:
-            pool.terminate()
-            pool.join()
-    return rows
+    by_key = {}
+    for row in bk.map_unordered(_run_one, jobs, workers):  # in the order they finish
+        by_key[row["key"]] = row
+        if progress is not None:
+            progress(row)
+    return [by_key[t.key] for t in trials]
 
 
 def _run_one(job) -> dict:

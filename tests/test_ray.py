@@ -164,3 +164,15 @@ def test_pushnet_collection_on_ray_writes_the_local_file(ray_local, tmp_path):
     for k in ("contours", "coms", "poses", "actions"):
         np.testing.assert_array_equal(local[k], on_ray[k], err_msg=k)
     assert (tmp_path / "ray.npz").exists()
+
+
+def test_the_pushnet_protocol_on_ray_gives_the_local_rows_in_the_trials_order(ray_local):
+    from pathlib import Path
+
+    from pokeplan.protocol import protocol_trials, run_protocol
+
+    world = f"{Path(__file__).with_name('kinematic_world.py')}:make_world"
+    trials = protocol_trials(["pn_ellipse_03"], tasks=("reposition",), repeats=1, seed=0)[:4]
+    local = run_protocol(trials, "grp", world=world, max_pushes=5)
+    on_ray = run_protocol(trials, "grp", world=world, max_pushes=5, workers=2, backend="ray")
+    assert on_ray == local and [r["key"] for r in local] == [t.key for t in trials]
