@@ -43,6 +43,8 @@ from typing import Protocol
 import numpy as np
 
 from . import validate
+from .backends import END, Lost, portable_ref
+from .backends import backend as get_backend
 from .dataset import RULES, Dataset, Sample
 from .errors import DatasetError, ExplorationStopped, InvalidArgument, InvalidArgumentType, PokeplanError
 from .objects import ObjectSpec, PushBounds
@@ -406,7 +408,6 @@ def explore(spec: ObjectSpec, samples: int, out, seed: int = 0, workers: int = 1
         raise InvalidArgumentType(f"add must be True or False, got {add!r:.20}")
     if gui and workers > 1:
         raise InvalidArgument("--gui works with one worker only")
-    from .backends import backend as get_backend, portable_ref
 
     bk = get_backend(backend, address)  # a missing Ray fails here, before the dataset is touched
     if bk.name != "local" and (gui or active is not None):
@@ -573,7 +574,6 @@ def _run_streams(bk, spec, quota, seeds, config, handle, world, per_worker, on_r
     MAX_REPLACEMENTS_PER_WORKER losses of one worker, it is reported to ``handle``
     as a "lost" event, after every event it sent, and the other workers stop.
     """
-    from .backends import END, Lost
 
     spec_dict = spec.to_dict()
     losses = [0] * len(quota)
