@@ -76,3 +76,42 @@ def test_the_bench_success_and_planning_regions():
                 assert p[0] < s[0]
             if task != "reposition":
                 assert p[1] < s[1]
+
+
+def test_a_run_plot_draws_every_executed_pose_every_push_and_each_plan(captured, tmp_path, model, spec):
+    from pokeplan.execute import Executor
+    from pokeplan.objects import ObjectSpec
+    from pokeplan import se2
+
+    class Shoved:
+        """Moves as the model predicts, but the first push is shoved 3 cm: one replan."""
+
+        def __init__(self):
+            self.pose, self.n = np.zeros(3), 0
+
+        def observe(self):
+            return self.pose.copy()
+
+        def execute(self, push):
+            self.pose = se2.compose(self.pose, model.predict(ObjectSpec.from_dict(model.object_spec).features(
+                push.control[None]))[0])
+            self.n += 1
+            if self.n == 1:
+                self.pose = self.pose + np.array([0.0, 0.03, 0.0])
+
+    robot = Shoved()
+    rec = Executor(Planner(model), robot.observe, robot.execute).run((0.25, 0.1, 0.5), seed=2)
+    assert rec.success and rec.num_replans >= 1
+    plots.plot_run(rec, load_scene(None), spec, tmp_path / "r.png")
+    (ax,) = captured[0].axes
+    lines = [np.asarray(ln.get_xydata()) for ln in ax.lines]
+    observed = [rec.start] + [s.observed_pose for s in rec.steps]
+    for pose in observed:  # the footprint at every observed pose
+        fp = _closed(spec.footprint_world(pose))
+        assert any(ln.shape == fp.shape and np.allclose(ln, fp) for ln in lines)
+    for plan in rec.plans:  # every plan's poses, dashed
+        assert any(ln.shape == plan.poses[:, :2].shape and np.allclose(ln, plan.poses[:, :2]) for ln in lines)
+    arrows = [a for a in ax.texts if hasattr(a, "arrow_patch") and a.arrow_patch is not None]
+    assert len(arrows) == rec.num_pushes  # one arrow per executed push
+    replan_marks = [ln for ln in lines if ln.shape == (1, 2)]
+    assert len(replan_marks) == rec.num_replans
