@@ -252,9 +252,18 @@ class Dataset:
         )
         return int(cur.lastrowid)
 
-    def end_run(self, run_id: int, status: str):
-        """Record how a run ended: one of :data:`RUN_STATUSES`."""
+    def end_run(self, run_id: int, status: str, note: str | None = None):
+        """Record how a run ended: one of :data:`RUN_STATUSES`, and optionally a ``note`` (e.g. which
+        Ray workers died and were replaced). The ``note`` column is added to the runs table the
+        first time a note is written (older readers ignore it)."""
         self._write("UPDATE runs SET finished_utc = ?, status = ? WHERE id = ?", (_utc(), status, run_id))
+        if note:
+            if not self._has_note_column():
+                self._write("ALTER TABLE runs ADD COLUMN note TEXT")
+            self._write("UPDATE runs SET note = ? WHERE id = ?", (str(note), run_id))
+
+    def _has_note_column(self) -> bool:
+        return any(r[1] == "note" for r in self._rows("PRAGMA table_info(runs)"))
 
     def append(self, run_id: int, sample: Sample):
         """Write one sample in its own transaction."""
@@ -293,13 +302,15 @@ class Dataset:
 
     def runs(self) -> list[dict]:
         """The exploration runs, oldest first: id, seed, workers, requested, started_utc, finished_utc,
-        status and samples (how many it wrote).
+        status and samples (how many it wrote); and note, where a run wrote one (:meth:`end_run`).
 
         A run still "running" whose writer is gone (killed) reads as "aborted"
         even before a writer opens the file and records that.
         """
         counts = dict(self._rows("SELECT run_id, COUNT(*) FROM samples GROUP BY run_id"))
         keys = ("id", "seed", "workers", "requested", "started_utc", "finished_utc", "status")
+        if self._has_note_column():
+            keys += ("note",)
         out = [dict(zip(keys, r)) for r in
                self._rows(f"SELECT {', '.join(keys)} FROM runs ORDER BY id")]
         stale = None

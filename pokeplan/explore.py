@@ -532,7 +532,7 @@ def explore(spec: ObjectSpec, samples: int, out, seed: int = 0, workers: int = 1
         if chooser is not None:
             chooser.close()
         try:
-            ds.end_run(run_id, status)
+            ds.end_run(run_id, status, note=message if replaced else None)  # the record of replaced workers
             written, total = ds.count_run(run_id), len(ds)
         except DatasetError as exc:  # the disk failed under us; a later open marks the run "aborted"
             end_error = exc

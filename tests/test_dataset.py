@@ -153,3 +153,17 @@ def test_ctrl_c_stops_cleanly_and_keeps_the_samples(tmp_path):
     conn.close()
     with Dataset.open(path) as ds:
         assert len(ds) >= count
+
+
+def test_a_run_may_end_with_a_note_the_runs_table_keeps(tmp_path, spec):
+    path = tmp_path / "n.sqlite"
+    with Dataset.create(path, spec) as ds:
+        first = ds.begin_run(0, 1, 10, {})
+        ds.end_run(first, "complete")
+        assert "note" not in ds.runs()[0]  # a file that never got a note has no such column
+        second = ds.begin_run(1, 2, 10, {})
+        ds.end_run(second, "complete", note="worker 1 was lost after 3 of its 5 samples and replaced")
+    with Dataset.open(path) as ds:
+        runs = ds.runs()
+    assert runs[0]["note"] is None and runs[1]["note"].startswith("worker 1 was lost")
+    assert [r["status"] for r in runs] == ["complete", "complete"]

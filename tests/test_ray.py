@@ -89,6 +89,9 @@ def test_a_killed_ray_worker_is_replaced_and_loses_at_most_its_push(ray_local, t
     seeds0 = np.unique(a["seed"][a["worker"] == 0])
     assert len(seeds0) == 2  # the replacement explored from a seed stream of its own
     assert _runs(path) == [("complete", 120, 120)]
+    with Dataset.open(path) as ds:  # the run's record in the file says so too
+        (run,) = ds.runs()
+    assert "worker 0 was lost" in run["note"] and "replaced" in run["note"]
 
 
 def _training_data(n=200):
