@@ -108,6 +108,11 @@ class Backend:
         """How many CPUs the backend can use at once."""
         raise NotImplementedError
 
+    def run_job(self, fn: Callable, args: tuple = (), gpus: int = 0):
+        """``fn(*args)`` as one job, on a worker with ``gpus`` GPUs (a long training run); returns its
+        result. Here: in this process (a GPU is this machine's)."""
+        return fn(*args)
+
     def describe(self) -> dict:
         return {"backend": self.name}
 
@@ -314,6 +319,18 @@ class RayBackend(Backend):
 
     def parallelism(self):
         return max(1, int(self.ray.cluster_resources().get("CPU", 1)))
+
+    def run_job(self, fn, args=(), gpus=0):
+        """``fn(*args)`` as one Ray task asking for one CPU and ``gpus`` GPUs: Ray places it on a node
+        that has them (and waits until one does); the arguments and the result travel by value."""
+        ray = self.ray
+        if gpus and ray.cluster_resources().get("GPU", 0) < gpus:
+            from .errors import PokeplanError
+
+            raise PokeplanError(f"the job needs {gpus} GPU(s) and the Ray cluster has "
+                                f"{ray.cluster_resources().get('GPU', 0):g}: join a GPU node or use --device cpu")
+        task = ray.remote(num_cpus=1, num_gpus=gpus, max_retries=0)(fn)
+        return ray.get(task.remote(*args))
 
     def describe(self):
         return {"backend": self.name, "address": self.address, "cluster_cpus": self.parallelism()}

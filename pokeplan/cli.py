@@ -1046,12 +1046,13 @@ def pushnet_collect(sequences, steps, out, seed, workers, world, backend, addres
 @click.option("--seed", default=0, show_default=True, type=int)
 @click.option("--resume", type=click.Path(), default=None, help="Continue from OUT.ckpt of an earlier run.")
 @click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True,
-              help="Train on the CPU or a GPU (cuda needs a torch that sees one).")
-def pushnet_train(data, out, variant, epochs, batch, pairs, lr, seed, resume, device):
+              help="Train on the CPU or a GPU (cuda needs a torch that sees one; with --backend ray, a GPU worker).")
+@_backend_option
+def pushnet_train(data, out, variant, epochs, batch, pairs, lr, seed, resume, device, backend, address):
     """Train Push-Net with the paper's loss on sequences from `pokeplan pushnet collect`."""
     from tqdm import tqdm
 
-    from .pushnet.training import TrainConfig, train
+    from .pushnet.training import TrainConfig, train_job
 
     cfg = TrainConfig(variant=variant, epochs=epochs, batch=batch, pairs=pairs, learning_rate=lr, seed=seed,
                       device=device)
@@ -1062,7 +1063,7 @@ def pushnet_train(data, out, variant, epochs, batch, pairs, lr, seed, resume, de
         bar.set_postfix(train=f"{tr:.4f}", val=f"{va:.4f}", refresh=False)
 
     try:
-        _, history = train(data, out, cfg, resume=resume, progress=progress)
+        _, history = train_job(data, out, cfg, resume=resume, backend=backend, address=address, progress=progress)
     finally:
         bar.close()  # ends the bar's line, so that an error message gets a line of its own
     click.echo(f"wrote {out} ({variant}); last epoch train loss {history[-1][1]:.4f}, validation {history[-1][2]:.4f}")

@@ -179,3 +179,23 @@ def test_the_pushnet_protocol_on_ray_gives_the_local_rows_in_the_trials_order(ra
     local = run_protocol(trials, "grp", world=world, max_pushes=5)
     on_ray = run_protocol(trials, "grp", world=world, max_pushes=5, workers=2, backend="ray")
     assert on_ray == local and [r["key"] for r in local] == [t.key for t in trials]
+
+
+def test_pushnet_training_runs_as_one_ray_job_and_writes_on_the_driver(ray_local, tmp_path):
+    from pokeplan import pushnet
+    from pokeplan.errors import PokeplanError
+    from pokeplan.pushnet.training import TrainConfig, collect, train_job
+
+    collect(4, tmp_path / "seq.npz", seed=3, steps=3)
+    cfg = TrainConfig(epochs=2, batch=2, pairs=1, validation=0.25)
+    net, history = train_job(tmp_path / "seq.npz", tmp_path / "own.safetensors", cfg, backend="ray")
+    assert [h[0] for h in history] == [0, 1] and all(np.isfinite(h[1]) and np.isfinite(h[2]) for h in history)
+    assert pushnet.load(tmp_path / "own.safetensors").variant == "push_net"
+    assert (tmp_path / "own.safetensors.ckpt").stat().st_size > 0
+    more, hist2 = train_job(tmp_path / "seq.npz", tmp_path / "more.safetensors",
+                            TrainConfig(**{**cfg.__dict__, "epochs": 3}), resume=tmp_path / "own.safetensors.ckpt",
+                            backend="ray")
+    assert [h[0] for h in hist2] == [0, 1, 2]  # resumed on the worker from the driver's checkpoint
+    with pytest.raises(PokeplanError, match="needs 1 GPU"):  # no GPU in this cluster
+        train_job(tmp_path / "seq.npz", tmp_path / "gpu.safetensors", TrainConfig(**{**cfg.__dict__, "device": "cuda"}),
+                  backend="ray")

@@ -372,6 +372,52 @@ def train(data_path, out, config: TrainConfig | None = None, resume=None,
     return trained, history
 
 
+def train_job(data_path, out, config: TrainConfig | None = None, resume=None, backend=None,
+              address: str | None = None, progress=None):
+    """:func:`train` as one job on ``backend`` ("local": here, with ``progress``; "ray": one Ray task
+    on a worker with a GPU when ``config.device`` is "cuda"). On Ray the sequence file (and the
+    checkpoint to resume) travel to the worker by value and the trained model and its checkpoint
+    come back: ``out`` and ``out.ckpt`` are written here, on the driver. Returns (PushNet, history)."""
+    from ..backends import backend as get_backend
+
+    config = config or TrainConfig()
+    if not isinstance(config, TrainConfig):
+        raise InvalidArgumentType(f"config must be a TrainConfig, got {type(config).__name__}")
+    bk = get_backend(backend, address)
+    if bk.name == "local":
+        return train(data_path, out, config, resume=resume, progress=progress)
+    check_output(out, [data_path, resume], "out")
+    check_output(str(out) + ".ckpt", [data_path], "out (its .ckpt)")
+    data = Path(data_path).read_bytes()
+    resumed = Path(resume).read_bytes() if resume else None
+    model, ckpt, history = bk.run_job(_train_remote, (data, Path(data_path).suffix, config, resumed),
+                                      gpus=1 if config.device == "cuda" else 0)
+    atomic_write(Path(str(out) + ".ckpt"), lambda fh: fh.write(ckpt))
+    atomic_write(Path(out), lambda fh: fh.write(model))
+    from . import load
+
+    if progress is not None:
+        for epoch, tr, va in history:
+            progress(epoch, tr, va)
+    return load(out), history
+
+
+def _train_remote(data: bytes, suffix: str, config: TrainConfig, resume: bytes | None):
+    """The worker's side of :func:`train_job`: train in a scratch folder, return the files' bytes."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="pokeplan-train-") as d:
+        data_path = Path(d) / f"sequences{suffix}"
+        data_path.write_bytes(data)
+        resume_path = None
+        if resume is not None:
+            resume_path = Path(d) / "resume.ckpt"
+            resume_path.write_bytes(resume)
+        out = Path(d) / "model.safetensors"
+        _, history = train(data_path, out, config, resume=resume_path)
+        return out.read_bytes(), Path(str(out) + ".ckpt").read_bytes(), history
+
+
 def _resume(path, net, opt, variant: str):
     """Load a training checkpoint (``OUT.ckpt`` of an earlier :func:`train`) into ``net`` and ``opt``;
     returns (first epoch to run, history). CheckpointError, one line, for any other file."""
