@@ -227,17 +227,21 @@ def main(argv=None) -> int:
         print(f"\npolicy check (run_policy, PushWorld, {args.policy_runs} bench goals per task, +-5 cm / +-10 deg, "
               "25 pushes): success rate, mean pushes of the successes")
         for n in objects:
-            cells = []
-            for task in ("reposition", "reorient", "both"):
-                for pol in ("hermans", "grp"):
-                    v = summary["policy"][n][f"{pol}/{task}"]
-                    mp = v["mean_pushes_success"]
-                    cells.append(f"{pol} {task} {100 * v['success_rate']:.0f}%/{mp:.1f}" if mp is not None
-                                 else f"{pol} {task} 0%")
-            print(f"{n:16s} " + "; ".join(cells))
+            print(f"{n:16s} " + "; ".join(f"{pol} {task} {cell}" for (task, pol), cell in policy_cells(summary, n)))
     print(f"time {summary['time_s']} s")
     write_markdown(summary, results, objects, OUT / "evaluate.md")
     return 0
+
+
+def policy_cells(summary: dict, name: str) -> list[tuple[tuple[str, str], str]]:
+    """((task, policy), "success % / mean pushes of the successes") of the policy check for one object."""
+    out = []
+    for task in ("reposition", "reorient", "both"):
+        for pol in ("hermans", "grp"):
+            v = summary["policy"][name][f"{pol}/{task}"]
+            mp = v["mean_pushes_success"]
+            out.append(((task, pol), f"{100 * v['success_rate']:.0f}% / {mp:.1f}" if mp is not None else "0%"))
+    return out
 
 
 def write_markdown(summary: dict, results: dict, objects: list[str], path: Path):
@@ -273,13 +277,7 @@ def write_markdown(summary: dict, results: dict, objects: list[str], path: Path)
                   "| object | hermans reposition | grp reposition | hermans reorient | grp reorient | hermans both | "
                   "grp both |", "| --- | --- | --- | --- | --- | --- | --- |"]
         for n in objects:
-            cells = []
-            for task in ("reposition", "reorient", "both"):
-                for pol in ("hermans", "grp"):
-                    v = summary["policy"][n][f"{pol}/{task}"]
-                    mp = v["mean_pushes_success"]
-                    cells.append(f"{100 * v['success_rate']:.0f}% / {mp:.1f}" if mp is not None else "0%")
-            lines.append(f"| {n} | " + " | ".join(cells) + " |")
+            lines.append(f"| {n} | " + " | ".join(cell for _, cell in policy_cells(summary, n)) + " |")
     path.write_text("\n".join(lines) + "\n")
     print(f"wrote {path}")
 

@@ -58,7 +58,7 @@ from shapely.geometry.polygon import orient
 
 from . import se2, validate
 from .errors import InvalidArgument, InvalidArgumentType
-from .objects import Contour, ObjectSpec, PushBounds
+from .objects import ObjectSpec, PushBounds, as_contour
 from .scene import Scene, load_scene
 
 __all__ = ["PushReach", "inscribed_radius", "free_region", "geodesic_length", "DistanceField",
@@ -229,20 +229,12 @@ def _upper_right_hull(points: np.ndarray) -> np.ndarray:
     return hull[chain]
 
 
-def _contour(contour) -> Contour:
-    if isinstance(contour, ObjectSpec):
-        return contour.contour
-    if isinstance(contour, Contour):
-        return contour
-    return Contour(contour)
-
-
 def inscribed_radius(contour) -> float:
     """Radius (m) of the largest disc centred at the object-frame origin (the footprint's
     centroid, the pose's reference point) inside the footprint: the distance from the origin to
     the nearest edge. ``contour`` is a Contour, an ObjectSpec or (M, 2) vertices. Wherever the
     footprint is free and inside the workspace, so is this disc."""
-    c = _contour(contour)
+    c = as_contour(contour, vertices=True)
     r = float(np.min(-np.einsum("mk,mk->m", c.vertices, c.edge_normals)))
     if not r > 0:
         raise InvalidArgument("contour: the origin (the pose's reference point) must lie inside the footprint")
@@ -536,7 +528,7 @@ def push_lower_bound(scene, contour, start, goal, reach: PushReach, position_tol
     region searched), ``reach_translation_m`` and ``reach_rotation_rad``.
     """
     scene = load_scene(scene)
-    c = _contour(contour)
+    c = as_contour(contour, vertices=True)
     start = validate.pose(start, "start")
     goal = validate.pose(goal, "goal")
     if not isinstance(reach, PushReach):

@@ -475,6 +475,18 @@ _COMMON_KEYS = {"name", "shape", "mass", "friction", "com_offset", "description"
 _SHAPE_KEYS = {"box": {"size"}, "polygon": {"points", "height"}, "mesh": {"file", "scale"}}
 
 
+def as_contour(obj, vertices: bool = False) -> Contour:
+    """The footprint of ``obj``: an :class:`ObjectSpec`'s contour, a :class:`Contour` as it is, or
+    (with ``vertices``) a new Contour from (M, 2) points; InvalidArgumentType for anything else."""
+    if isinstance(obj, ObjectSpec):
+        return obj.contour
+    if isinstance(obj, Contour):
+        return obj
+    if vertices:
+        return Contour(obj)
+    raise InvalidArgumentType(f"expected an ObjectSpec or a Contour, got {type(obj).__name__}")
+
+
 def builtin_object_names() -> list[str]:
     """Names of the objects shipped with pokeplan."""
     files = resources.files("pokeplan").joinpath("builtin_objects").iterdir()

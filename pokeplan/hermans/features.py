@@ -39,6 +39,7 @@ import math
 import numpy as np
 
 from ..errors import InvalidArgument, InvalidArgumentType
+from ..objects import as_contour
 
 __all__ = ["shape_features", "local_histograms", "shape_contexts", "contact_frames", "boundary_samples",
            "mirror_local", "mirror_global", "FEATURE_CONFIG", "LOCAL_DIM", "GLOBAL_DIM", "FEATURE_DIM"]
@@ -63,16 +64,6 @@ _RADIUS_EDGES = np.exp(np.linspace(math.log(R_INNER), math.log(R_OUTER), RADIUS_
 FEATURE_CONFIG = {"local_band": LOCAL_BAND, "local_bins": LOCAL_BINS, "local_x0": _LOCAL_X0,
                   "angle_bins": ANGLE_BINS, "radius_bins": RADIUS_BINS, "r_inner": R_INNER, "r_outer": R_OUTER,
                   "spacing": SPACING, "binarised": True, "version": 1}
-
-
-def _contour(spec_or_contour):
-    from ..objects import Contour, ObjectSpec
-
-    if isinstance(spec_or_contour, ObjectSpec):
-        return spec_or_contour.contour
-    if isinstance(spec_or_contour, Contour):
-        return spec_or_contour
-    raise InvalidArgumentType(f"spec must be an ObjectSpec or a Contour, got {type(spec_or_contour).__name__}")
 
 
 def _params(s) -> np.ndarray:
@@ -102,7 +93,7 @@ def boundary_samples(contour) -> np.ndarray:
 
 def contact_frames(spec, s):
     """The contact points (N, 2) and the unit x and y axes (N, 2) of their contact frames (object frame)."""
-    contour = _contour(spec)
+    contour = as_contour(spec)
     s = _params(s)
     c, _ = contour.point_at(s)
     norm = np.hypot(c[:, 0], c[:, 1])
@@ -113,7 +104,7 @@ def contact_frames(spec, s):
 
 def _local_coordinates(spec, s):
     """Boundary samples in each contact frame: x, y (N, B - 1), ordered along the boundary."""
-    contour = _contour(spec)
+    contour = as_contour(spec)
     s = _params(s)
     c, ex, ey = contact_frames(contour, s)
     offsets = boundary_samples(contour)

@@ -28,9 +28,9 @@ import numpy as np
 from scipy.optimize import minimize
 
 from ..errors import InvalidArgument, InvalidArgumentType
-from ..objects import Contour, PushBounds
+from ..objects import Contour, PushBounds, as_contour
 from ..validate import integer
-from .network import OmrcenNetwork, _contour
+from .network import OmrcenNetwork
 from .retina import retina_images
 
 __all__ = ["InverseSolution", "predicted_outputs", "motion_error", "solve_inverse"]
@@ -61,7 +61,7 @@ class InverseSolution:
 def predicted_outputs(net: OmrcenNetwork, contour, s, beta) -> np.ndarray:
     """The network's normalised outputs (N, 3) turned into the object frame, for controls ``s``
     (N,) and ``beta`` (N,)."""
-    contour = _contour(contour)
+    contour = as_contour(contour)
     s = np.asarray(s, dtype=float).reshape(-1)
     beta = np.asarray(beta, dtype=float).reshape(-1)
     pts, alpha = contour.point_at(s)
@@ -134,7 +134,7 @@ def solve_inverse(net: OmrcenNetwork, contour, desired, weights=(1.0, 1.0, 0.0),
         raise InvalidArgumentType(f"net must be an OmrcenNetwork, got {type(net).__name__}")
     if not isinstance(bounds, PushBounds):
         raise InvalidArgumentType(f"bounds must be a PushBounds, got {type(bounds).__name__}")
-    contour = _contour(contour)
+    contour = as_contour(contour)
     x, w = _check_desired(desired, weights)
     grid = integer(grid, "grid", 3, 100_000)
     betas = integer(betas, "betas", 1, 1000)

@@ -40,7 +40,7 @@ from .. import __version__
 from ..errors import InvalidArgument, InvalidArgumentType
 from ..files import atomic_write
 from ..model import ModelError, check_model_output
-from ..objects import Contour, ObjectSpec
+from ..objects import as_contour
 from ..validate import integer, number, push_features
 from ..validate import seed as validate_seed
 from .retina import RetinaConfig, retina_images
@@ -53,14 +53,6 @@ OUTPUTS = 3
 _META_KEY = "pokeplan_omrcen"
 _MAX_BYTES = 16 << 20
 _CHUNK_ROWS = 3000  # Jacobian rows per block when forming J^T J
-
-
-def _contour(obj) -> Contour:
-    if isinstance(obj, ObjectSpec):
-        return obj.contour
-    if isinstance(obj, Contour):
-        return obj
-    raise InvalidArgumentType(f"expected an ObjectSpec or a Contour, got {type(obj).__name__}")
 
 
 def _images(x, size: int) -> np.ndarray:
@@ -158,7 +150,7 @@ class OmrcenNetwork:
         """The velocity stand-in (N, 3) in the object frame for pushes at ``contacts`` (N, 2) along
         ``angles`` (N,) (object frame): translation per meter of push rotated out of the push frame."""
         a = np.asarray(angles, dtype=float).reshape(-1)
-        v = self.velocity(retina_images(_contour(contour), contacts, a, self.retina, dtype=np.float64))
+        v = self.velocity(retina_images(as_contour(contour), contacts, a, self.retina, dtype=np.float64))
         c, s = np.cos(a), np.sin(a)
         return np.column_stack([c * v[:, 0] - s * v[:, 1], s * v[:, 0] + c * v[:, 1], v[:, 2]])
 

@@ -10,11 +10,12 @@ previous executed push (after a replan), and is 0 for a fresh plan.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["PlanCost", "edge_costs", "clearance_penalty", "plan_cost"]
+__all__ = ["PlanCost", "edge_cost", "edge_costs", "clearance_penalty", "plan_cost"]
 
 
 @dataclass(frozen=True)
@@ -67,6 +68,17 @@ def edge_costs(problem, previous_end, prepush, next_poses) -> np.ndarray:
     if o.clearance_weight > 0:
         cost = cost + o.clearance_weight * clearance_penalty(problem, next_poses)
     return cost
+
+
+def edge_cost(problem, previous_end, prepush, next_pose) -> float:
+    """:func:`edge_costs` of one push (pre-push point (2,), end pose (3,)): the first solution's
+    fast path, in plain floats."""
+    o = problem.options
+    if o.clearance_weight > 0:
+        return float(edge_costs(problem, previous_end, np.asarray(prepush)[None], np.asarray(next_pose)[None])[0])
+    if o.travel_weight == 0 or math.isnan(previous_end[0]):
+        return 1.0
+    return 1.0 + o.travel_weight * math.hypot(prepush[0] - previous_end[0], prepush[1] - previous_end[1])
 
 
 def plan_cost(problem, poses, controls) -> PlanCost:

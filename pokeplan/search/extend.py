@@ -10,12 +10,10 @@ node's incoming push, plus the model's risk penalty.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from .. import se2
-from .cost import edge_costs
+from .cost import edge_cost, edge_costs
 from .problem import SearchProblem, scores_of
 from .tree import Tree
 
@@ -82,8 +80,8 @@ class Extender:
             if bounded and costs[j] >= max_cost:
                 continue
             if pr.push_free(pose, nxt[i], st.prepush[j], st.end[j], leaving):
-                cost = costs[j] if bounded else tree.costs[node] + self._edge_cost(tree.ends[node], st.prepush[j],
-                                                                                    nxt[i])
+                cost = costs[j] if bounded else tree.costs[node] + edge_cost(pr, tree.ends[node], st.prepush[j],
+                                                                              nxt[i])
                 return tree.add(nxt[i], node, cand[i], cost, st.end[j])
         return -1
 
@@ -97,15 +95,6 @@ class Extender:
         cand[:half, 2] = high - 0.25 * (high - low) * self.rng.random(half)
         return cand
 
-    def _edge_cost(self, previous_end, prepush, next_pose) -> float:
-        """:func:`~pokeplan.search.cost.edge_costs` of one push (the first-solution fast path)."""
-        o = self.problem.options
-        if o.clearance_weight > 0:
-            return float(edge_costs(self.problem, previous_end, prepush[None], next_pose[None])[0])
-        if o.travel_weight == 0 or math.isnan(previous_end[0]):
-            return 1.0
-        return 1.0 + o.travel_weight * math.hypot(prepush[0] - previous_end[0], prepush[1] - previous_end[1])
-
     def children(self, tree: Tree, nodes, n: int, long: bool = False):
         """``n`` random pushes from each of ``nodes`` (M,), predicted in one model call: parent
         nodes (M n,), controls (M n, 3), predicted poses (M n, 3), whether each end pose is valid
@@ -118,10 +107,7 @@ class Extender:
         disp = pr.model.predict(pr.spec.features(cand))  # object frame: the same at every pose
         nxt = se2.compose(tree.states[nodes], disp)
         ok = pr.checker.poses_valid(nxt, stop=self.stop)
-        s_in = tree.controls[nodes, 0]
-        ds = np.abs(cand[:, 0] - s_in)
-        change = np.where(np.isnan(s_in), 0.0, np.minimum(ds, 1.0 - ds) * pr.perimeter)
-        return nodes, cand, nxt, ok, change
+        return nodes, cand, nxt, ok, pr.contact_change(tree.controls[nodes, 0], cand[:, 0])
 
     def add_checked(self, tree: Tree, node: int, control, next_pose) -> int:
         """Add the push ``control`` from ``node`` ending at ``next_pose`` (its end pose already found

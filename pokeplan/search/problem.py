@@ -257,9 +257,9 @@ class SearchProblem:
             return self.checker.sweep_valid(prepush, end)
         return self.checker.push_path_valid(pose, next_pose, prepush, end)
 
-    def contact_change(self, s_in: float, s) -> np.ndarray:
-        """Perimeter distance (m) from contact parameter ``s_in`` to each of ``s`` (0 when s_in is NaN)."""
-        if math.isnan(s_in):
-            return np.zeros(np.shape(s))
-        ds = np.abs(np.asarray(s) - s_in)
-        return np.minimum(ds, 1.0 - ds) * self.perimeter
+    def contact_change(self, s_in, s) -> np.ndarray:
+        """Perimeter distance (m) from contact parameters ``s_in`` (a scalar, or one per element of
+        ``s``) to ``s`` (0 where s_in is NaN: no incoming contact)."""
+        s_in = np.asarray(s_in, float)
+        ds = np.abs(np.asarray(s, float) - s_in)
+        return np.where(np.isnan(s_in), 0.0, np.minimum(ds, 1.0 - ds) * self.perimeter)
