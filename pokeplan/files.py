@@ -23,6 +23,23 @@ _SQLITE_SIDECARS = ("-wal", "-shm", "-journal")
 _SLUG_RE = re.compile(r"[^A-Za-z0-9_.+-]+")
 
 
+def safetensors_parts(data: bytes) -> tuple[dict, dict]:
+    """(tensors, the header's ``__metadata__``: {} when it has none) of a safetensors file's bytes;
+    ValueError, with the reason, for bytes that are not one (truncated, foreign)."""
+    import json
+
+    from safetensors import SafetensorError
+    from safetensors.numpy import load
+
+    try:
+        tensors = load(data)
+        header = json.loads(data[8:8 + int.from_bytes(data[:8], "little")])
+    except (SafetensorError, ValueError, UnicodeDecodeError, OSError, RecursionError, OverflowError) as exc:
+        raise ValueError(str(exc)) from None
+    meta = header.get("__metadata__") if isinstance(header, dict) else None
+    return tensors, meta if isinstance(meta, dict) else {}
+
+
 def same_file(a, b) -> bool:
     """True when paths ``a`` and ``b`` name the same file (resolved path, or inode for links)."""
     pa, pb = Path(a), Path(b)

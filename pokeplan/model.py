@@ -369,8 +369,7 @@ def read_model_file(path):
     """Read any model file: the kind its metadata names (``mlp`` when it names none, as format 1
     files do) decides the class. A truncated, foreign, newer-format or unknown-kind file is a
     one-line ModelError."""
-    from safetensors import SafetensorError
-    from safetensors.numpy import load as st_load
+    from .files import safetensors_parts
 
     path = Path(path)
     try:
@@ -388,16 +387,11 @@ def read_model_file(path):
     except OSError as exc:
         raise ModelError(f"cannot read model file {path}: {exc.strerror}") from None
     try:
-        tensors = st_load(data)
-        header_len = int.from_bytes(data[:8], "little")
-        header = json.loads(data[8:8 + header_len])
-    except (SafetensorError, ValueError, UnicodeDecodeError, OSError, RecursionError) as exc:
+        tensors, metadata = safetensors_parts(data)
+    except ValueError as exc:
         raise ModelError(f"{path} is not a readable model file (truncated or not safetensors: "
                          f"{str(exc)[:80]})") from None
-    try:
-        raw = (header.get("__metadata__") or {}).get(_META_KEY)
-    except AttributeError:
-        raw = None
+    raw = metadata.get(_META_KEY)
     if raw is None:
         raise ModelError(f"{path} is a safetensors file but not a pokeplan model")
     try:

@@ -216,9 +216,7 @@ class HermansModel:
     def load(cls, path) -> "HermansModel":
         """Read a file written by :meth:`save`; a missing, foreign or inconsistent file is a
         one-line :class:`pokeplan.model.ModelError`."""
-        from safetensors import SafetensorError
-        from safetensors.numpy import load as st_load
-
+        from ..files import safetensors_parts
         from ..model import ModelError
 
         if not isinstance(path, (str, Path)) or not str(path):
@@ -230,10 +228,9 @@ class HermansModel:
             raise ModelError(f"{path} is larger than {MAX_FILE_BYTES >> 20} MB; not a Hermans model")
         data = path.read_bytes()
         try:
-            tensors = st_load(data)
-            header = json.loads(data[8:8 + int.from_bytes(data[:8], "little")])
-            meta = json.loads((header.get("__metadata__") or {})[META_KEY])
-        except (SafetensorError, ValueError, KeyError, AttributeError, UnicodeDecodeError, TypeError):
+            tensors, metadata = safetensors_parts(data)
+            meta = json.loads(metadata[META_KEY])
+        except (ValueError, KeyError, TypeError, RecursionError):
             raise ModelError(f"{path} is not a Hermans model file (a safetensors file with "
                              f"{META_KEY} metadata)") from None
         if not isinstance(meta, dict) or meta.get("kind") != "hermans":

@@ -194,8 +194,7 @@ class OmrcenNetwork:
     @classmethod
     def load(cls, path) -> "OmrcenNetwork":
         """Read a file written by :meth:`save`; anything else is a one-line ModelError."""
-        from safetensors import SafetensorError
-        from safetensors.numpy import load as st_load
+        from ..files import safetensors_parts
 
         if isinstance(path, OmrcenNetwork):
             return path
@@ -213,10 +212,9 @@ class OmrcenNetwork:
         except OSError as exc:
             raise ModelError(f"cannot read Omrčen model file {path}: {exc.strerror}") from None
         try:
-            tensors = st_load(data)
-            header = json.loads(data[8:8 + int.from_bytes(data[:8], "little")])
-            raw = (header.get("__metadata__") or {}).get(_META_KEY)
-        except (SafetensorError, ValueError, UnicodeDecodeError, AttributeError, RecursionError) as exc:
+            tensors, metadata = safetensors_parts(data)
+            raw = metadata.get(_META_KEY)
+        except ValueError as exc:
             raise ModelError(f"{path} is not a readable model file (truncated or not safetensors: "
                              f"{str(exc)[:80]})") from None
         if raw is None:
