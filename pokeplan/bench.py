@@ -364,9 +364,16 @@ def check_bench_object(obj: str) -> None:
     _check_footprints(ObjectSpec.from_dict(fm.object_spec) if fm.object_spec else spec, spec)
 
 
+def run_options(policy: str, max_pushes: int, adapt: bool, optimize_iterations: int | None) -> ExecutionOptions:
+    """The executor's options of one benchmark run: the push budget, adaptation (Kayser policies
+    only) and the optimiser's per-plan budget of extension attempts (the optimising policies)."""
+    return ExecutionOptions(max_pushes=max_pushes, adapt=adapt and policy.startswith("kayser"),
+                            optimize_iterations=optimize_iterations if policy in OPTIMIZING else None)
+
+
 def run_trial(args) -> dict:
     """Run one (trial, policy) pair; returns a JSON-able row."""
-    trial, policy, max_pushes, pushnet, world, realism, adapt = args
+    trial, policy, max_pushes, pushnet, world, realism, adapt, optimize_iterations = args
     if "pushnet" in policy:
         import torch
 
@@ -388,7 +395,7 @@ def run_trial(args) -> dict:
         rec = simulate_run(goal, trial.start, obj, model, scene, policy, task, seed=trial.index,
                            success_tolerance=_success_tolerance(task, tol),
                            plan_tolerance=_planner_tolerance(task, tol),
-                           options=ExecutionOptions(max_pushes=max_pushes, adapt=adapt and policy.startswith("kayser")),
+                           options=run_options(policy, max_pushes, adapt, optimize_iterations),
                            pushnet=pushnet, world=world,
                            realism=realism)
         row = {"success": rec.success, "reason": rec.reason, "pushes": rec.num_pushes, "replans": rec.num_replans,
@@ -448,7 +455,8 @@ def read_rows(path, keys: dict | None = None) -> list[dict]:
 
 def run_bench(trials, policies, out: Path | None = None, workers: int = 2, max_pushes: int = 25,
               progress: Callable[[dict], None] | None = None, pushnet=None, world=None,
-              realism=None, adapt: bool = False, backend=None, address: str | None = None) -> list[dict]:
+              realism=None, adapt: bool = False, backend=None, address: str | None = None,
+              optimize_iterations: int | None = None) -> list[dict]:
     """Run every (trial, policy), in parallel, appending rows to ``out`` (JSON lines).
 
     ``backend`` ("local", the default, or "ray"; :mod:`pokeplan.backends`) runs the trials,
@@ -460,9 +468,11 @@ def run_bench(trials, policies, out: Path | None = None, workers: int = 2, max_p
     world factory (None: PyBullet; give ``"module:function"`` or ``"file.py:function"`` for
     several workers, since each worker process resolves it); a single-instance world (a
     robot) runs with one worker. ``adapt``: the Kayser policies adapt their model to each
-    run's pushes (:mod:`pokeplan.adapt`).
+    run's pushes (:mod:`pokeplan.adapt`). ``optimize_iterations``: the optimising policies'
+    budget of extension attempts per plan (:attr:`ExecutionOptions.optimize_iterations`).
     """
     policies, workers, max_pushes = check_run_args(policies, workers, max_pushes, pushnet)
+    run_options(policies[0], max_pushes, adapt, optimize_iterations)  # checks optimize_iterations
     if not isinstance(adapt, bool):
         raise InvalidArgumentType(f"adapt must be True or False, got {adapt!r:.20}")
     if isinstance(trials, (str, bytes)) or not all(isinstance(t, Trial) for t in trials):
@@ -487,7 +497,7 @@ def run_bench(trials, policies, out: Path | None = None, workers: int = 2, max_p
     if out is not None and Path(out).exists():
         for r in read_rows(out):
             done[(r["key"], r["policy"])] = r
-    jobs = [(t, p, max_pushes, None if pushnet is None else str(pushnet), world, realism, adapt)
+    jobs = [(t, p, max_pushes, None if pushnet is None else str(pushnet), world, realism, adapt, optimize_iterations)
             for t in trials for p in policies if (t.key, p) not in done]
     rows = [done[(t.key, p)] for t in trials for p in policies if (t.key, p) in done]
     try:

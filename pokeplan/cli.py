@@ -767,11 +767,14 @@ def plan(goal, overhang, com_margin, start, model_name, scene, planner_name, tim
                                       "improves (replans stay fast first solutions with 'first').")
 @click.option("--optimize-time-limit", default=2.0, show_default=True, type=float,
               help="Seconds an optimised plan may take.")
+@click.option("--optimize-iterations", default=None, type=int,
+              help="With --optimize first|all: the optimiser's budget of extension attempts per plan "
+                   "(reproducible on any machine) [default: the time limit only].")
 @_contact_prior_option
 def run_cmd(goal, overhang, com_margin, start, object_name, model_name, scene, policy, scorer, pushnet_path, seed, max_pushes,
             position_threshold, orientation_threshold, position_tolerance, orientation_tolerance, plan_time_limit,
             as_json, plot, gui, record, world, noise, randomize, adapt, risk, optimize, optimize_time_limit,
-            contact_prior):
+            optimize_iterations, contact_prior):
     """Push the object to --goal in closed loop (plan, follow, replan on deviation), in PyBullet or any --world."""
     from .bench import policy_name, simulate_run, simulated_object
     from .worlds.realism import parse_realism
@@ -791,7 +794,7 @@ def run_cmd(goal, overhang, com_margin, start, object_name, model_name, scene, p
                                max_pushes=max_pushes, plan_time_limit=plan_time_limit,
                                adapt=adapt and policy == "kayser",
                                optimize=optimize if policy == "kayser" and scorer == "model" else None,
-                               optimize_time_limit=optimize_time_limit)
+                               optimize_time_limit=optimize_time_limit, optimize_iterations=optimize_iterations)
     frames = [] if record else None
     policy = policy_name(policy, scorer)
     if pushnet_path and "pushnet" not in policy:
@@ -859,10 +862,14 @@ def run_cmd(goal, overhang, com_margin, start, object_name, model_name, scene, p
 @_realism_options
 @_world_option
 @_adapt_option
+@click.option("--optimize-iterations", default=None, type=int,
+              help="For kayser_opt and kayser_opt_all: the optimiser's budget of extension attempts per plan "
+                   "(reproducible on any machine) [default: 2 s per plan].")
 @click.option("--json", "as_json", is_flag=True, help="Print all rows as JSON.")
 @_backend_option
 def bench(tasks, objects, policies, pushnet_path, n_trials, scenes, scene_objects, tight, overhang_trials, seed, workers,
-          out, quick, world, noise, randomize, protocol, repeats, models_dir, adapt, as_json, backend, address):
+          out, quick, world, noise, randomize, protocol, repeats, models_dir, adapt, optimize_iterations, as_json,
+          backend, address):
     """Push-Net's protocol (Tables I-III) for the Kayser planner and GRP, in PyBullet or any --world."""
     from tqdm import tqdm
 
@@ -880,9 +887,13 @@ def bench(tasks, objects, policies, pushnet_path, n_trials, scenes, scene_object
     realism = parse_realism(noise, randomize)
     if realism.active:
         realism.factory(world)  # fail fast: randomisation needs PyBullet
+    if optimize_iterations is not None and not any(p in bm.OPTIMIZING for p in policy_list):
+        raise PokeplanError("--optimize-iterations needs an optimising policy (kayser_opt or kayser_opt_all)")
+    bm.run_options("kayser_opt_all", 25, adapt, optimize_iterations)  # a one-line error for a bad budget
     if protocol == "pushnet":
         return _bench_pushnet_protocol(task_list, objects, policy_list, repeats, seed, models_dir, world, realism,
-                                       pushnet_path, Path(out), as_json, workers, adapt, backend, address)
+                                       pushnet_path, Path(out), as_json, workers, adapt, backend, address,
+                                       optimize_iterations)
     tols = ("pushnet", "tight") if tight else ("pushnet",)
     trial_list = bm.make_trials(task_list, obj_list, n_trials, seed, tols, scene_list,
                                 [o for o in scene_objects.split(",") if o], overhang=overhang_trials)
@@ -900,22 +911,30 @@ def bench(tasks, objects, policies, pushnet_path, n_trials, scenes, scene_object
 
     bm.check_rows_path(out_dir / "rows.jsonl")
     _check_resume_settings(out_dir, {"protocol": "standard", "seed": seed, "adapt": adapt,
-                                     "world": factory_name(world), "realism": realism.describe()})
+                                     "world": factory_name(world), "realism": realism.describe(),
+                                     "optimize_iterations": optimize_iterations})
     bar = tqdm(total=len(trial_list) * len(policy_list), desc="bench", unit="run", file=sys.stderr, delay=0.5,
                disable=as_json or None)
     rows = bm.run_bench(trial_list, policy_list, out_dir / "rows.jsonl", workers=workers,
                         progress=lambda r: bar.update(1), pushnet=pushnet_path, world=world, realism=realism,
-                        adapt=adapt, backend=backend, address=address)
+                        adapt=adapt, backend=backend, address=address, optimize_iterations=optimize_iterations)
     bar.close()
     edge = f" (the overhang trials: {bm.EDGE_WORLD}, a table with edges)" if overhang_trials and world is None else ""
     text = (f"Settings: world {factory_name(world)}{edge}; {realism.describe()}; seed {seed}; "
-            f"adaptation {'on' if adapt else 'off'}.\n\n" + bm.tables(rows))
+            f"adaptation {'on' if adapt else 'off'}{_optimiser_budget(optimize_iterations)}.\n\n" + bm.tables(rows))
     atomic_write(out_dir / "tables.md", lambda fh: fh.write(text), text=True, what="tables")
     if as_json:
         click.echo(json.dumps(rows))
     else:
         click.echo(text)
         click.echo(f"rows: {out_dir / 'rows.jsonl'}; tables: {out_dir / 'tables.md'}")
+
+
+def _optimiser_budget(optimize_iterations) -> str:
+    """The settings line's words for the optimising policies' budget."""
+    if optimize_iterations is None:
+        return ""
+    return f"; optimiser {optimize_iterations} extension attempts per plan"
 
 
 def _check_resume_settings(out_dir: Path, settings: dict) -> None:
@@ -940,7 +959,8 @@ def _check_resume_settings(out_dir: Path, settings: dict) -> None:
 
 
 def _bench_pushnet_protocol(tasks, objects, policies, repeats, seed, models_dir, world, realism, pushnet_path,
-                            out_dir, as_json, workers, adapt, backend="local", address=None):
+                            out_dir, as_json, workers, adapt, backend="local", address=None,
+                            optimize_iterations=None):
     """The protocol's runs, appended to OUT/protocol_rows.jsonl as they finish (a re-run resumes)."""
     from tqdm import tqdm
 
@@ -959,7 +979,7 @@ def _bench_pushnet_protocol(tasks, objects, policies, repeats, seed, models_dir,
     bm.check_rows_path(out_dir / "protocol_rows.jsonl")
     _check_resume_settings(out_dir, {"protocol": "pushnet", "seed": seed, "adapt": adapt, "world": factory_name(world),
                                      "realism": realism.describe(), "models_dir": None if models_dir is None else
-                                     str(Path(models_dir).resolve())})
+                                     str(Path(models_dir).resolve()), "optimize_iterations": optimize_iterations})
     rows_path = out_dir / "protocol_rows.jsonl"
     done = {}
     if rows_path.exists():
@@ -983,12 +1003,12 @@ def _bench_pushnet_protocol(tasks, objects, policies, repeats, seed, models_dir,
             if todo:
                 rows += pp.run_protocol(todo, p, models_dir, world=world, realism=realism, pushnet=pushnet_path,
                                         progress=record, workers=workers, adapt=adapt, backend=backend,
-                                        address=address)
+                                        address=address, optimize_iterations=optimize_iterations)
     finally:
         fh.close()
         bar.close()
     settings = (f"world {factory_name(world)}; {realism.describe()}; seed {seed}; {repeats} repeats; "
-                f"adaptation {'on' if adapt else 'off'}")
+                f"adaptation {'on' if adapt else 'off'}{_optimiser_budget(optimize_iterations)}")
     text = pp.table(pp.summarise(rows), settings)
     atomic_write(out_dir / "protocol_tables.md", lambda fh: fh.write(text), text=True, what="tables")
     click.echo(json.dumps(rows) if as_json else text)

@@ -33,6 +33,7 @@ from .errors import InvalidArgument, InvalidArgumentType
 from .adapt import AdaptOptions, OnlineAdapter
 from .objects import ObjectSpec, Push
 from .planner import GoalRegion, OverhangGoal, Plan, Planner, PlanningError
+from .search.problem import MAX_ITERATIONS
 from . import validate
 from .validate import integer, number
 from .worlds import ObjectLost, check_world
@@ -65,7 +66,10 @@ class ExecutionOptions:
     planner's options for every plan; "first" optimises the first plan only
     (replans stay fast first solutions); "all" every plan; "none" no plan.
     optimize_time_limit: seconds an optimised plan may take (at most
-    ``plan_time_limit``). Every replan passes the last executed push to the
+    ``plan_time_limit``). optimize_iterations: a budget of the optimiser's
+    extension attempts for each optimised plan, which makes runs the same on
+    every machine (None: the planner's options; the time limit still holds).
+    Every replan passes the last executed push to the
     planner, so its first push prefers a contact near it.
     """
 
@@ -78,12 +82,15 @@ class ExecutionOptions:
     adapt_options: AdaptOptions | None = None
     optimize: str | None = None
     optimize_time_limit: float = 2.0
+    optimize_iterations: int | None = None
 
     def __post_init__(self):
         if self.optimize not in OPTIMIZE_PLANS:
             raise InvalidArgument(f"optimize must be None or one of {', '.join(OPTIMIZE_PLANS[1:])}, "
                                   f"got {self.optimize!r:.30}")
         number(self.optimize_time_limit, "optimize_time_limit", 0.0, 3600.0, low_open=True, unit="s")
+        if self.optimize_iterations is not None:
+            integer(self.optimize_iterations, "optimize_iterations", 1, MAX_ITERATIONS)
         if not isinstance(self.adapt, bool):
             raise InvalidArgumentType(f"adapt must be True or False, got {self.adapt!r:.30}")
         if self.adapt_options is not None and not isinstance(self.adapt_options, AdaptOptions):
@@ -235,7 +242,8 @@ class Executor:
                 p = self.planner.plan(at, target, time_limit=limit,
                                       seed=(seed + len(plans)) % (validate.MAX_SEED + 1),
                                       start_may_touch=bool(plans),  # after a push the object may rest on a wall
-                                      previous_push=steps[-1].push if steps else None, optimize=optimize)
+                                      previous_push=steps[-1].push if steps else None, optimize=optimize,
+                                      optimize_iterations=opt.optimize_iterations if optimize else None)
             except PlanningError as exc:
                 if not plans:
                     raise  # the query itself cannot be posed

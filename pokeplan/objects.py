@@ -384,13 +384,8 @@ class ObjectSpec:
         end = start + c[:, 2:3] * u
         prepush = start - clearance * u
         pose = np.asarray(pose, dtype=float)
-        return Stroke(
-            contact=se2.transform_points(pose, pts),
-            direction=se2.rotate(u, pose[2]),
-            start=se2.transform_points(pose, start),
-            end=se2.transform_points(pose, end),
-            prepush=se2.transform_points(pose, prepush),
-        )
+        contact, start_w, end_w, prepush_w = se2.transform_points(pose, np.stack([pts, start, end, prepush]))
+        return Stroke(contact=contact, direction=se2.rotate(u, pose[2]), start=start_w, end=end_w, prepush=prepush_w)
 
     def push_at(self, pose, control, pusher_radius: float, clearance: float) -> Push:
         """The :class:`Push` of control (s, beta, d) for the object at world ``pose``."""

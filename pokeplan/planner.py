@@ -314,7 +314,7 @@ class Planner:
         return self._edge_checkers[key]
 
     def plan(self, start, goal, time_limit: float = 5.0, seed: int = 0, start_may_touch: bool = False,
-             previous_push=None, optimize: bool | None = None) -> Plan:
+             previous_push=None, optimize: bool | None = None, optimize_iterations: int | None = None) -> Plan:
         """Plan from ``start`` to ``goal`` (poses (3,), world frame; or an :class:`OverhangGoal`,
         see :meth:`overhang_goal`).
 
@@ -334,9 +334,13 @@ class Planner:
         ``previous_push``: the :class:`pokeplan.objects.Push` executed just
         before (after a replan); the first push then prefers a contact near it,
         and its pusher travel is costed. ``optimize``: True or False overrides
-        the options' ``optimize`` for this plan (None keeps it).
+        the options' ``optimize`` for this plan (None keeps it);
+        ``optimize_iterations`` likewise overrides the options' budget of
+        optimiser extension attempts.
         """
         o = self.options
+        if optimize_iterations is not None and optimize_iterations != o.optimize_iterations:
+            o = dataclasses.replace(o, optimize_iterations=optimize_iterations)  # validated by PlannerOptions
         if optimize is not None and optimize != o.optimize:
             if not isinstance(optimize, bool):
                 raise InvalidArgumentType(f"optimize must be True, False or None, got {optimize!r:.20}")

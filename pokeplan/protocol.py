@@ -173,7 +173,7 @@ def check_models_dir(policies, models_dir) -> None:
 
 def run_protocol(trials, policy: str = "kayser", models_dir=None, max_pushes: int = 25, world=None,
                  realism=None, pushnet=None, progress=None, workers: int = 1, adapt: bool = False,
-                 backend=None, address: str | None = None) -> list[dict]:
+                 backend=None, address: str | None = None, optimize_iterations: int | None = None) -> list[dict]:
     """Run ``trials`` (from :func:`protocol_trials`) for one policy; returns rows in the trials' order
     (``progress`` sees them as they finish). ``backend`` ("local" or "ray", :mod:`pokeplan.backends`)
     and ``address`` say where the trials run.
@@ -185,10 +185,12 @@ def run_protocol(trials, policy: str = "kayser", models_dir=None, max_pushes: in
     policies adapt their model to each run's pushes (:mod:`pokeplan.adapt`). The planner
     plans into the region of :func:`pokeplan.bench._planner_tolerance` (tighter than the
     success region, and free in the dimension a task ignores), as the bench does.
+    ``optimize_iterations``: the optimising Kayser policies' budget of extension attempts per
+    plan (reproducible on any machine; None: 2 s per plan).
     """
     from pathlib import Path
 
-    from .bench import POLICIES, policy_name
+    from .bench import POLICIES, policy_name, run_options
 
     if policy not in POLICIES:
         policy = policy_name(policy)
@@ -198,13 +200,14 @@ def run_protocol(trials, policy: str = "kayser", models_dir=None, max_pushes: in
     check_models_dir([policy], models_dir)
     if not isinstance(adapt, bool):
         raise InvalidArgumentType(f"adapt must be True or False, got {adapt!r:.20}")
+    run_options(policy, max_pushes, adapt, optimize_iterations)  # checks optimize_iterations
     from .backends import backend as get_backend, portable_ref
 
     bk = get_backend(backend, address)  # a missing Ray fails here, before anything runs
     if bk.name != "local":
         world = portable_ref(world)
     jobs = [(t, policy, None if models_dir is None else str(Path(models_dir).resolve()), max_pushes, world, realism,
-             None if pushnet is None else str(pushnet), adapt) for t in trials]
+             None if pushnet is None else str(pushnet), adapt, optimize_iterations) for t in trials]
     by_key = {}
     for row in bk.map_unordered(_run_one, jobs, workers):  # in the order they finish
         by_key[row["key"]] = row
@@ -217,17 +220,16 @@ def _run_one(job) -> dict:
     """One protocol trial as a JSON-able row (a process entry point)."""
     from pathlib import Path
 
-    from .bench import TOLERANCES, _planner_tolerance, _success_tolerance, simulate_run
+    from .bench import TOLERANCES, _planner_tolerance, _success_tolerance, run_options, simulate_run
     from .errors import PokeplanError
-    from .execute import ExecutionOptions
 
-    t, policy, models_dir, max_pushes, world, realism, pushnet, adapt = job
+    t, policy, models_dir, max_pushes, world, realism, pushnet, adapt, optimize_iterations = job
     model = Path(models_dir) / f"{t.object}.safetensors" if policy.startswith("kayser") else "box_uniform"
     try:  # "box_uniform" is unused by GRP and Push-Net (they need no forward model)
         rec = simulate_run(t.goal, t.start, protocol_object(t.object, t.com), model, None, policy, t.task,
                            seed=t.repeat, success_tolerance=_success_tolerance(t.task, TOLERANCES["pushnet"]),
                            plan_tolerance=_planner_tolerance(t.task, TOLERANCES["pushnet"]),
-                           options=ExecutionOptions(max_pushes=max_pushes, adapt=adapt and policy.startswith("kayser")),
+                           options=run_options(policy, max_pushes, adapt, optimize_iterations),
                            world=world, realism=realism,
                            pushnet=pushnet)
         row = {"success": rec.success, "reason": rec.reason, "pushes": rec.num_pushes, "replans": rec.num_replans}

@@ -48,7 +48,12 @@ def rotate(vectors, theta):
     """Rotate 2-D vectors ``(..., 2)`` by angles ``theta`` (radians, broadcast)."""
     v = np.asarray(vectors, dtype=float)
     c, s = np.cos(theta), np.sin(theta)
-    return np.stack([c * v[..., 0] - s * v[..., 1], s * v[..., 0] + c * v[..., 1]], axis=-1)
+    vx, vy = v[..., 0], v[..., 1]
+    rx = c * vx - s * vy
+    out = np.empty(rx.shape + (2,))  # filled in place: np.stack costs more on these small arrays
+    out[..., 0] = rx
+    out[..., 1] = s * vx + c * vy
+    return out
 
 
 def compose(a, b):
@@ -86,9 +91,12 @@ def transform_points(pose, points):
     if np.ndim(x) > 0:
         x, y, t = x[..., None], y[..., None], t[..., None]
     c, s = np.cos(t), np.sin(t)
-    return np.stack(
-        [x + c * pts[..., 0] - s * pts[..., 1], y + s * pts[..., 0] + c * pts[..., 1]], axis=-1
-    )
+    px, py = pts[..., 0], pts[..., 1]
+    wx = x + c * px - s * py
+    out = np.empty(wx.shape + (2,))  # filled in place: np.stack costs more on these small arrays
+    out[..., 0] = wx
+    out[..., 1] = y + s * px + c * py
+    return out
 
 
 def distance(a, b, orientation_weight: float = 0.5):

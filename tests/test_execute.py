@@ -192,3 +192,24 @@ def test_the_executor_optimises_the_plans_it_is_told_to(model, which, expected):
     assert not planner.options.optimize  # the planner's own options are left as they were
     with pytest.raises(InvalidArgument, match="optimize must be None or one of"):
         ExecutionOptions(optimize="sometimes")
+
+
+def test_an_optimiser_budget_makes_the_runs_plans_the_same_on_any_machine(model):
+    """ExecutionOptions.optimize_iterations reaches every optimised plan: with a generous time limit the
+    budget alone ends the optimiser, so two runs build the same trees, and a smaller budget a smaller one."""
+    planner = Planner(model, max_iterations=5000)
+
+    def run(budget):
+        robot = ShovedRobot(model, (0, 0, 0))
+        options = ExecutionOptions(optimize="all", optimize_iterations=budget, optimize_time_limit=60.0)
+        return Executor(planner, robot.observe, robot.execute, options).run((0.25, 0.1, 0.5), seed=2)
+
+    a, b, small = run(80), run(80), run(2)
+    assert a.success and len(a.plans) >= 2 and all(p.optimized for p in a.plans)
+    assert [p.tree_size for p in a.plans] == [p.tree_size for p in b.plans]
+    for p, q in zip(a.plans, b.plans):
+        np.testing.assert_array_equal(p.poses, q.poses)
+    assert small.plans[0].tree_size < a.plans[0].tree_size
+    assert planner.options.optimize_iterations is None  # the planner's own options are left as they were
+    with pytest.raises(InvalidArgument, match="optimize_iterations"):
+        ExecutionOptions(optimize_iterations=0)

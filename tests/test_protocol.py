@@ -85,3 +85,22 @@ def test_bench_protocol_pushnet_through_the_cli(tmp_path):
     res = CliRunner().invoke(main, ["bench", "--protocol", "pushnet", "--objects", "pn_polygon_01", "--policies",
                                     "kayser", "--repeats", "1", "--out", str(tmp_path)])
     assert res.exit_code == 2 and "--models-dir is needed" in res.stderr
+
+
+def test_the_optimiser_budget_reaches_only_the_optimising_policies(tmp_path):
+    from click.testing import CliRunner
+
+    from pokeplan.bench import run_options
+    from pokeplan.cli import main
+
+    assert run_options("kayser_opt_all", 25, True, 150).optimize_iterations == 150
+    assert run_options("kayser", 25, True, 150).optimize_iterations is None
+    assert run_options("grp", 25, True, None).adapt is False
+    res = CliRunner().invoke(main, ["bench", "--protocol", "pushnet", "--objects", "pn_polygon_01", "--policies", "grp",
+                                    "--optimize-iterations", "50", "--out", str(tmp_path)])
+    assert res.exit_code == 2 and "needs an optimising policy" in res.stderr
+    res = CliRunner().invoke(main, ["bench", "--protocol", "pushnet", "--policies", "kayser_opt_all",
+                                    "--optimize-iterations", "0", "--out", str(tmp_path)])
+    assert res.exit_code == 2 and "--optimize-iterations must be at least 1" in res.stderr
+    assert not list(tmp_path.iterdir())  # nothing was written
+
