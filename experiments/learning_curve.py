@@ -2,8 +2,8 @@
 
 Usage (from the repository root):
     python experiments/learning_curve.py [--object box_uniform] [--sizes 50,100,200,400,800,1600,3000]
-        [--seeds 0,1,2] [--kinds mlp,physics,residual,residual5,active_residual] [--active-max 800]
-        [--test-samples 1000]
+        [--seeds 0,1,2] [--kinds mlp,physics,residual,residual5,active_residual,residual_sym] [--active-max 800]
+        [--test-samples 1000] [--merge]
         [--out experiments/results/learning_curve.json] [--plot experiments/results/learning_curve.png]
 
 For every seed, one random exploration of ``max(sizes)`` pushes in PyBullet (``data/curve/OBJECT_sSEED.sqlite``,
@@ -12,7 +12,10 @@ after N pushes), with the usual 70/15/15 split of those N. ``active_residual`` e
 instead (``pokeplan explore --active residual``: 50 random pushes, then the push a residual
 ensemble disagrees on most, refitted every 100; ``data/curve/OBJECT_active_sSEED.sqlite``) up to
 ``--active-max`` pushes and fits the residual model on its first N; ``residual5`` is the residual
-model with an ensemble of 5 networks (bootstrap resamples), also up to ``--active-max``. Every point is scored on the same
+model with an ensemble of 5 networks (bootstrap resamples), also up to ``--active-max``;
+``residual_sym`` is the residual model trained also on the images of its training pushes under the
+object's symmetries (``pokeplan fit --symmetric``, :mod:`pokeplan.symmetry`). ``--merge`` keeps the
+rows of the other kinds already in ``--out`` (and their provenance under ``earlier_runs``). Every point is scored on the same
 held-out set of fresh pushes (``--test-samples`` from an exploration with seed 1000), never seen
 in training. The JSON holds every (kind, N, seed) score and the mean and spread over seeds; the
 plot shows the mean with the min-max band.
@@ -48,7 +51,8 @@ def main():
     ap.add_argument("--object", default="box_uniform")
     ap.add_argument("--sizes", default="50,100,200,400,800,1600,3000")
     ap.add_argument("--seeds", default="0,1,2")
-    ap.add_argument("--kinds", default="mlp,physics,residual,residual5,active_residual")
+    ap.add_argument("--kinds", default="mlp,physics,residual,residual5,active_residual,residual_sym")
+    ap.add_argument("--merge", action="store_true", help="keep the other kinds' rows already in --out")
     ap.add_argument("--active-max", type=int, default=800)
     ap.add_argument("--test-samples", type=int, default=1000)
     ap.add_argument("--data-dir", default="data/curve")
@@ -77,15 +81,24 @@ def main():
                     continue
                 f, y = (f_act, y_act) if kind == "active_residual" else (f_all, y_all)
                 t0 = time.perf_counter()
-                fit_kind = "residual" if kind in ("active_residual", "residual5") else kind
+                fit_kind = "residual" if kind in ("active_residual", "residual5", "residual_sym") else kind
                 res = fit_model(f[:n], y[:n], fit_kind, spec, ModelConfig(), seed=seed,
-                                members=5 if kind == "residual5" else 1)
+                                members=5 if kind == "residual5" else 1, symmetric=kind == "residual_sym")
                 m = Metrics.of(res.model.predict(f_test), y_test, 0.5)
                 rows.append({"kind": kind, "n": n, "seed": seed, "translation_mm": m.translation_error_m * 1000,
                              "angle_rad": m.angle_error_rad, "se2": m.se2_error,
                              "seconds": time.perf_counter() - t0})
                 print(f"{kind:9s} n={n:5d} seed={seed} {rows[-1]['translation_mm']:6.2f} mm "
                       f"{rows[-1]['angle_rad']:.4f} rad  ({rows[-1]['seconds']:.1f} s)", flush=True)
+    earlier = []
+    if args.merge and Path(args.out).is_file():
+        import json
+
+        old = json.loads(Path(args.out).read_text())
+        earlier = old["results"].get("earlier_runs", []) + [old["provenance"]]
+        kept = [r for r in old["results"]["rows"] if r["kind"] not in kinds]
+        kinds = list(dict.fromkeys([r["kind"] for r in kept])) + kinds
+        rows = kept + rows
     summary = {}
     for kind in kinds:
         for n in sizes:
@@ -96,7 +109,8 @@ def main():
                                           "min": float(np.min([r[k] for r in rs])),
                                           "max": float(np.max([r[k] for r in rs]))}
                                       for k in ("translation_mm", "angle_rad", "se2")}
-    save(args.out, {"object": args.object, "test_samples": len(f_test), "summary": summary, "rows": rows})
+    save(args.out, {"object": args.object, "test_samples": len(f_test), "summary": summary, "rows": rows,
+                    **({"earlier_runs": earlier} if earlier else {})})
     if args.plot:
         import matplotlib
 

@@ -417,12 +417,15 @@ def _metrics_table(rows: dict) -> str:
 @click.option("--ensemble", "members", default=None, type=int,
               help="Networks (bootstrap resamples): of --kind ensemble [default: 5, at least 2], of --kind "
                    "residual [default: 1], or with --kind mlp an ensemble of that many.")
+@click.option("--symmetric", is_flag=True,
+              help="Train also on each training push mirrored and rotated by the object's symmetries (footprint "
+                   "and centre of mass; assumes the mass distribution shares them).")
 @click.option("--json", "as_json", is_flag=True, help="Print the metrics as JSON.")
 @click.option("--workers", default=None, type=int,
               help="With --search: trials at a time [default: 1 local, every cluster CPU on ray].")
 @_backend_option
 def fit(data, out, max_epochs, patience, hidden, activation, eta, learning_rate, weight_decay, batch_size, n_trials,
-        seed, plot, kind, members, as_json, workers, backend, address):
+        seed, plot, kind, members, symmetric, as_json, workers, backend, address):
     """Train a forward model on an exploration dataset."""
     from tqdm import tqdm
 
@@ -450,6 +453,9 @@ def fit(data, out, max_epochs, patience, hidden, activation, eta, learning_rate,
     if n_trials != 0 and (kind != "mlp" or members > 1):
         raise click.UsageError("--search tunes one network (--kind mlp); train the other kinds with the "
                                "configuration it found")
+    if n_trials != 0 and symmetric:
+        raise click.UsageError("--search tunes on the explored pushes; train with --symmetric and the configuration "
+                               "it found")
     if n_trials != 0:
         bar = tqdm(total=max(n_trials, 0), desc="hyperopt", unit="trial", file=sys.stderr, delay=0.5, disable=quiet)
         best_so_far = [float("inf")]
@@ -479,7 +485,7 @@ def fit(data, out, max_epochs, patience, hidden, activation, eta, learning_rate,
             bar.update(1)
             bar.set_postfix(train=f"{train:.4f}", val=f"{val:.4f}", refresh=False)
 
-        if kind == "mlp" and members == 1:
+        if kind == "mlp" and members == 1 and not symmetric:
             result = fm.fit(a["features"], a["displacement"], config, seed=seed, object_spec=spec.to_dict(),
                             object_ids=ids, progress=progress)
         else:
@@ -489,7 +495,7 @@ def fit(data, out, max_epochs, patience, hidden, activation, eta, learning_rate,
 
             bar.total = max_epochs * (members if kind != "physics" else 0) or None
             result = fit_model(a["features"], a["displacement"], kind, spec, config, seed=seed, members=members,
-                               progress=progress)
+                               progress=progress, symmetric=symmetric)
         bar.close()
     result.model.meta["dataset"] = str(data)
     result.model.save(out_path, inputs=(data,))
@@ -511,6 +517,10 @@ def fit(data, out, max_epochs, patience, hidden, activation, eta, learning_rate,
     if phys:
         click.echo(f"physics: limit-surface scale {phys['ls_scale']:.3f}, pusher friction {phys['pusher_friction']:.3f}, "
                    f"centre of mass ({phys['com_x'] * 1000:+.1f}, {phys['com_y'] * 1000:+.1f}) mm (training split)")
+    if symmetric:
+        syms = result.model.meta.get("symmetries") or []
+        click.echo(f"symmetries: {', '.join(syms)} ({len(syms)} images of each training push)" if syms else
+                   "symmetries: none of the footprint fixes the centre of mass; trained on the explored pushes only")
     how = f"best epoch {result.best_epoch}" if result.train_loss else "least squares"
     click.echo(f"test split of {len(a['features'])} samples (seed {seed}); {how}; {result.seconds:.1f} s; "
                f"wrote {out_path}")

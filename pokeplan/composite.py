@@ -138,7 +138,8 @@ class CompositeModel(ModelFacts):
 
 
 def fit_model(features, targets, kind: str = "mlp", spec=None, config: ModelConfig | None = None, seed: int = 0,
-              members: int = 1, progress=None, extra_meta: dict | None = None, pusher_radius: float = 0.01):
+              members: int = 1, progress=None, extra_meta: dict | None = None, pusher_radius: float = 0.01,
+              symmetric: bool = False):
     """Train a model of any kind on explored samples; returns a :class:`pokeplan.model.FitResult`.
 
     Args:
@@ -148,6 +149,9 @@ def fit_model(features, targets, kind: str = "mlp", spec=None, config: ModelConf
         spec: the :class:`pokeplan.objects.ObjectSpec` (its contour is the physics
             model's footprint; stored in the model).
         members: networks of an ensemble (at least 2) or residual model (bootstrap resamples).
+        symmetric: train also on the images of the training pushes under the object's
+            symmetries (:func:`pokeplan.symmetry.object_symmetries`; it assumes the mass
+            distribution shares them); the physics parameters are fitted on those images too.
     The physics parameters are fitted on the training split only; every kind is scored
     on the same test split (:func:`pokeplan.model.split_indices` with ``seed``).
     """
@@ -165,9 +169,18 @@ def fit_model(features, targets, kind: str = "mlp", spec=None, config: ModelConf
     if kind == "physics" and members != 1:
         raise InvalidArgument(f"a physics model has no networks; members must be 1, got {members}")
     object_spec = spec.to_dict() if spec is not None else {}
+    if not isinstance(symmetric, bool):
+        raise InvalidArgumentType(f"symmetric must be True or False, got {symmetric!r:.20}")
+    if symmetric and spec is None:
+        raise InvalidArgument("symmetric needs the object (its footprint and centre of mass give the symmetries)")
+    from .symmetry import augment, object_symmetries
+
+    symmetries = object_symmetries(spec) if symmetric else []
+    if symmetric:
+        extra_meta = {"symmetries": [], **(extra_meta or {})}  # fm.fit writes the ones it used
     if kind in ("mlp", "ensemble"):
         return fm.fit(features, targets, config, seed=seed, object_spec=object_spec, progress=progress,
-                      extra_meta=extra_meta, members=members)
+                      extra_meta=extra_meta, members=members, symmetries=symmetries)
     if spec is None:
         raise InvalidArgument(f"a {kind} model needs the object (its footprint is the physics model's)")
     features, targets = fm._as_float_arrays(features, targets)
@@ -177,16 +190,20 @@ def fit_model(features, targets, kind: str = "mlp", spec=None, config: ModelConf
     tr, va, te = fm.split_indices(len(features), fm.validate_seed(seed))
     from .physics import fit_physics
 
-    prior, info = fit_physics(spec, features[tr], targets[tr], eta=eta, pusher_radius=pusher_radius)
+    f_img, y_img = augment(features[tr], targets[tr], symmetries)
+    prior, info = fit_physics(spec, np.concatenate([features[tr], f_img]), np.concatenate([targets[tr], y_img]),
+                              eta=eta, pusher_radius=pusher_radius)
     physics_meta = {"physics_fit": _jsonable(info), **(extra_meta or {})}
     if kind == "residual":
         result = fm.fit(features, targets, config, seed=seed, object_spec=object_spec, progress=progress,
-                        extra_meta=physics_meta, members=members, prior=prior)
+                        extra_meta=physics_meta, members=members, prior=prior, symmetries=symmetries)
         return result
     meta = {"object": object_spec, "data_hash": fm.data_hash(features, targets), "num_samples": int(len(features)),
             "split": {"seed": seed, "train": len(tr), "validation": len(va), "test": len(te)},
             "pokeplan_version": fm.__version__, "eta": eta,
             "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), **physics_meta}
+    if symmetric:
+        meta["symmetries"] = [g.describe() for g in symmetries]
     model = CompositeModel(prior, [], meta)
     pred = model.predict(features[te])
     test = fm.Metrics.of(pred, targets[te], eta)

@@ -675,7 +675,8 @@ def _train_network(x_tr, y_tr, x_va, y_va, out_mean, out_scale, config: ModelCon
 
 def fit(features, targets, config: ModelConfig | None = None, seed: int = 0, object_spec: dict | None = None,
         object_ids=None, progress: Callable[[int, float, float], None] | None = None,
-        extra_meta: dict | None = None, score_test: bool = True, members: int = 1, prior=None) -> FitResult:
+        extra_meta: dict | None = None, score_test: bool = True, members: int = 1, prior=None,
+        symmetries=()) -> FitResult:
     """Train a forward model on explored samples.
 
     Args:
@@ -693,6 +694,10 @@ def fit(features, targets, config: ModelConfig | None = None, seed: int = 0, obj
         prior: a physics model (:class:`pokeplan.physics.QuasiStaticModel`): the
             networks learn the residual ``target - prior.predict(features)`` and the
             result is a ``residual`` model predicting prior + networks.
+        symmetries: :class:`pokeplan.symmetry.Symmetry` objects of the object
+            (:func:`pokeplan.symmetry.object_symmetries`): the training split also holds every
+            training push's image under each, so one push teaches |G| (validation and test
+            stay the explored pushes).
     The test split is the same for every kind and member count (it depends only on
     ``seed`` and N), so the kinds' test metrics compare.
     """
@@ -713,6 +718,13 @@ def fit(features, targets, config: ModelConfig | None = None, seed: int = 0, obj
     check_training_data(features, targets, object_ids)
     t0 = time.perf_counter()
     tr, va, te = split_indices(len(features), seed)
+    explored_features, explored_targets = features, targets
+    if symmetries:
+        from .symmetry import augment
+
+        f_img, y_img = augment(features[tr], targets[tr], symmetries)
+        tr = np.concatenate([tr, len(features) + np.arange(len(f_img))])
+        features, targets = np.concatenate([features, f_img]), np.concatenate([targets, y_img])
     x = encode_features(features)
     lo, hi = x[tr].min(axis=0), x[tr].max(axis=0)
     span = np.where(hi - lo > 1e-12, hi - lo, 1.0)
@@ -742,8 +754,8 @@ def fit(features, targets, config: ModelConfig | None = None, seed: int = 0, obj
         torch.set_num_threads(threads)
     meta = {
         "object": object_spec or {},
-        "data_hash": data_hash(features, targets),
-        "num_samples": int(len(features)),
+        "data_hash": data_hash(explored_features, explored_targets),
+        "num_samples": int(len(explored_features)),
         "split": {"seed": seed, "train": len(tr), "validation": len(va), "test": len(te)},
         "pokeplan_version": __version__,
         "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
@@ -751,6 +763,9 @@ def fit(features, targets, config: ModelConfig | None = None, seed: int = 0, obj
         "best_validation_loss": best,
         **(extra_meta or {}),
     }
+    if symmetries:
+        meta["symmetries"] = [g.describe() for g in symmetries]
+        meta["split"]["train_explored"] = int(len(tr) - len(f_img))
     if members == 1 and prior is None:
         model = ForwardModel(nets[0].weights, lo, hi, mean, scale, config, meta)
     else:
