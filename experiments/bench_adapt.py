@@ -2,7 +2,7 @@
 
 Usage (from the repository root):
     python experiments/bench_adapt.py [--trials 20] [--seed 0] [--workers 2] [--model box_uniform]
-        [--objects box_uniform,box_biased,box_corner] [--methods none,auto] [--scene u_trap] [--risk 0]
+        [--objects box_uniform,box_biased,box_corner] [--methods none,auto,auto+predict] [--scene u_trap] [--risk 0]
         [--out experiments/results/bench_adapt.json]
 
 Every object in ``--objects`` is simulated in PyBullet and planned for with ``--model`` (a model of
@@ -10,7 +10,10 @@ the uniform box: box_biased and box_corner have their centre of mass elsewhere, 
 does not know). Each trial is Push-Net's "both" task (a goal position and orientation, ±5 cm /
 ±10°, at most 25 pushes) from the bench's seeded goals; with ``--scene`` the fixed query of that
 scene instead (60 pushes). For each method (``none``: no adaptation; ``auto``, ``physics``,
-``last_layer``: :mod:`pokeplan.adapt`) the same trials run, and the JSON reports per object and
+``last_layer``: :mod:`pokeplan.adapt`; a ``+predict`` suffix replans with
+``ExecutionOptions(replan="prediction")``: a deviation keeps the plan while the rest of it, predicted
+from the observed pose by the adapted model, still reaches the goal) the same trials run, and the JSON
+reports per object and
 method: success rate, pushes and replans per run (mean over all runs), and planning time per
 (re)plan call.
 """
@@ -34,16 +37,18 @@ def run_one(job):
     from pokeplan.bench import SCENE_PUSH_BUDGET, TOLERANCES, _planner_tolerance, simulate_run
     from pokeplan.execute import ExecutionOptions
 
-    obj, model, method, goal, start, seed, scene, risk = job
+    obj, model, variant, goal, start, seed, scene, risk = job
+    method, _, rule = variant.partition("+")
     budget = SCENE_PUSH_BUDGET if scene else 25
     opts = ExecutionOptions(max_pushes=budget, adapt=method != "none",
-                            adapt_options=None if method == "none" else AdaptOptions(method=method))
+                            adapt_options=None if method == "none" else AdaptOptions(method=method),
+                            replan="prediction" if rule == "predict" else "deviation")
     tol = TOLERANCES["pushnet"]
     rec = simulate_run(goal, start, obj, model, scene, "kayser", "both", seed=seed, success_tolerance=tol,
                        plan_tolerance=_planner_tolerance("both", tol), options=opts,
                        planner_options={"risk": risk} if risk else None)
     calls = len(rec.plans)
-    return {"object": obj, "method": method, "seed": seed, "success": rec.success, "pushes": rec.num_pushes,
+    return {"object": obj, "method": variant, "seed": seed, "success": rec.success, "pushes": rec.num_pushes,
             "replans": rec.num_replans, "plan_calls": calls,
             "plan_time_per_call_s": sum(p.planning_time_s for p in rec.plans) / max(calls, 1),
             "adaptation": rec.adaptation}

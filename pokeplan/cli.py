@@ -780,11 +780,14 @@ def plan(goal, overhang, com_margin, start, model_name, scene, planner_name, tim
 @click.option("--optimize-iterations", default=None, type=int,
               help="With --optimize first|all: the optimiser's budget of extension attempts per plan "
                    "(reproducible on any machine) [default: the time limit only].")
+@click.option("--replan", type=click.Choice(["deviation", "prediction"]), default="deviation", show_default=True,
+              help="deviation: replan when the object leaves the plan by more than the thresholds; prediction: "
+                   "then only if the rest of the plan, predicted by the (adapted) model, misses the goal.")
 @_contact_prior_option
 def run_cmd(goal, overhang, com_margin, start, object_name, model_name, scene, policy, scorer, pushnet_path, seed, max_pushes,
             position_threshold, orientation_threshold, position_tolerance, orientation_tolerance, plan_time_limit,
             as_json, plot, gui, record, world, noise, randomize, adapt, risk, optimize, optimize_time_limit,
-            optimize_iterations, contact_prior):
+            optimize_iterations, replan, contact_prior):
     """Push the object to --goal in closed loop (plan, follow, replan on deviation), in PyBullet or any --world."""
     from .bench import policy_name, simulate_run, simulated_object
     from .worlds.realism import parse_realism
@@ -804,7 +807,8 @@ def run_cmd(goal, overhang, com_margin, start, object_name, model_name, scene, p
                                max_pushes=max_pushes, plan_time_limit=plan_time_limit,
                                adapt=adapt and policy == "kayser",
                                optimize=optimize if policy == "kayser" and scorer == "model" else None,
-                               optimize_time_limit=optimize_time_limit, optimize_iterations=optimize_iterations)
+                               optimize_time_limit=optimize_time_limit, optimize_iterations=optimize_iterations,
+                               replan=replan)
     frames = [] if record else None
     policy = policy_name(policy, scorer)
     if pushnet_path and "pushnet" not in policy:

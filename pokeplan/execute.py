@@ -5,6 +5,11 @@ object and compares the pose with the planned one; only when they differ by
 more than ``position_threshold`` or ``orientation_threshold`` does it replan
 from the observed pose. Otherwise it keeps following the plan, so that a
 sampling-based plan is not thrown away after every step (as plain MPC would).
+With ``replan="prediction"`` a deviation is first checked against the model:
+the rest of the plan's pushes are predicted from the observed pose (with the
+adapted model when the run adapts), and the plan is kept, its expected poses
+updated, when those predictions stay collision-free and end in the plan's goal
+region; only a plan that no longer reaches the goal is replanned.
 
 Pushes are object-centric: the next control (s, beta, d) of the plan is
 applied to the object where it *is* (the observed pose), not where the plan
@@ -41,6 +46,7 @@ from .worlds import ObjectLost, check_world
 __all__ = ["ExecutionOptions", "Step", "RunRecord", "Executor", "ObjectLost", "SimulatedWorld", "REASONS"]
 
 REASONS = ("goal_reached", "budget", "plan_failed", "object_lost")
+REPLAN_RULES = ("deviation", "prediction")  # ExecutionOptions.replan
 MAX_PUSHES = 10_000  # a push budget per run
 OPTIMIZE_PLANS = (None, "none", "first", "all")  # ExecutionOptions.optimize
 
@@ -65,6 +71,10 @@ class ExecutionOptions:
     (:attr:`pokeplan.planner.PlannerOptions.optimize`): None follows the
     planner's options for every plan; "first" optimises the first plan only
     (replans stay fast first solutions); "all" every plan; "none" no plan.
+    replan: "deviation" (Kayser's rule: replan when the observed pose leaves the
+    plan by more than the thresholds) or "prediction" (on such a deviation,
+    replan only when the rest of the plan, predicted from the observed pose by
+    the current model, no longer ends in the success region collision-free).
     optimize_time_limit: seconds an optimised plan may take (at most
     ``plan_time_limit``). optimize_iterations: a budget of the optimiser's
     extension attempts for each optimised plan, which makes runs the same on
@@ -83,8 +93,11 @@ class ExecutionOptions:
     optimize: str | None = None
     optimize_time_limit: float = 2.0
     optimize_iterations: int | None = None
+    replan: str = "deviation"
 
     def __post_init__(self):
+        if self.replan not in REPLAN_RULES:
+            raise InvalidArgument(f"replan must be one of {', '.join(REPLAN_RULES)}, got {self.replan!r:.30}")
         if self.optimize not in OPTIMIZE_PLANS:
             raise InvalidArgument(f"optimize must be None or one of {', '.join(OPTIMIZE_PLANS[1:])}, "
                                   f"got {self.optimize!r:.30}")
@@ -109,7 +122,8 @@ class ExecutionOptions:
 
 @dataclass(frozen=True)
 class Step:
-    """One executed push and what followed."""
+    """One executed push and what followed. ``why``: why it was replanned, or (with
+    ``replan="prediction"``) why a deviation kept the plan."""
 
     push: Push
     planned_pose: np.ndarray
@@ -257,6 +271,7 @@ class Executor:
             return finish("goal_reached")
         plan = replan(pose)
         i = 0
+        expected, expected_of = None, None  # the poses the current plan expects (updated when a deviation keeps it)
         while True:
             if region.contains(np.asarray(pose)[None])[0]:
                 return finish("goal_reached")
@@ -275,13 +290,15 @@ class Executor:
                     steps[-1] = Step(old.push, old.planned_pose, old.observed_pose, True,
                                      old.why or "the plan ended outside the goal region", old.execute_time_s,
                                      old.plan_time_s + time.perf_counter() - plan_t0)
+            if expected_of is not plan:
+                expected, expected_of = plan.poses.copy(), plan
             push = self._push(pose, plan.controls[i])
             te = time.perf_counter()
             try:
                 self.execute(push)
             except ObjectLost as exc:
                 pose = np.asarray(self.observe(), float)
-                steps.append(Step(push, plan.poses[i + 1].copy(), pose, False, None, time.perf_counter() - te, 0.0))
+                steps.append(Step(push, expected[i + 1].copy(), pose, False, None, time.perf_counter() - te, 0.0))
                 return finish("object_lost", str(exc))
             exec_time = time.perf_counter() - te
             scorer = self.planner.options.scorer
@@ -291,13 +308,21 @@ class Executor:
             if adapter is not None:
                 self.planner.model = adapter.update(self.spec.features(plan.controls[i][None])[0],
                                                     se2.relative(before, pose))
-            planned = plan.poses[i + 1].copy()
+            planned = expected[i + 1].copy()
             dp = float(math.hypot(pose[0] - planned[0], pose[1] - planned[1]))
             da = float(abs(se2.angle_difference(pose[2], planned[2])))
             why = None
             plan_time = 0.0
             in_goal = region.contains(pose[None])[0]
-            if not in_goal and (dp > opt.position_threshold or da > opt.orientation_threshold):
+            deviated = not in_goal and (dp > opt.position_threshold or da > opt.orientation_threshold)
+            rest = (self._predicted_rest(plan, i + 1, pose, region, target) if deviated and opt.replan == "prediction"
+                    else None)
+            if rest is not None:  # off the plan, but its remaining pushes still reach the goal: keep it
+                expected[i + 1:] = rest
+                steps.append(Step(push, planned, pose, False, f"observed pose {dp * 1000:.1f} mm and {da:.3f} rad "
+                                  "from the plan; the rest of it still reaches the goal (kept)", exec_time, 0.0))
+                i += 1
+            elif deviated:
                 why = f"observed pose {dp * 1000:.1f} mm and {da:.3f} rad from the plan"
                 tp = time.perf_counter()
                 plan = replan(pose)
@@ -311,6 +336,27 @@ class Executor:
             else:
                 steps.append(Step(push, planned, pose, False, None, exec_time, 0.0))
                 i += 1
+
+
+    def _predicted_rest(self, plan: Plan, k: int, pose, region, target) -> np.ndarray | None:
+        """The poses (from ``pose`` on) that the plan's pushes ``k:`` reach by the planner's current
+        model, or None when they end outside ``region`` (the run's success region) or a push collides
+        (the planner's checks for ``target``)."""
+        controls = plan.controls[k:]
+        if len(controls) == 0:
+            return None
+        moves = self.planner.model.predict(self.spec.features(controls))  # object frame: independent of the pose
+        poses = [np.asarray(pose, float)]
+        for m in moves:
+            poses.append(se2.compose(poses[-1], m))
+        poses = np.array(poses)
+        if not region.contains(poses[-1:])[0]:
+            return None
+        checker = self.planner._checkers(target)[1]
+        for a, c, b in zip(poses[:-1], controls, poses[1:]):
+            if not checker.push_valid(a, c, b):
+                return None
+        return poses
 
 
 class SimulatedWorld:
