@@ -213,3 +213,29 @@ def test_an_optimiser_budget_makes_the_runs_plans_the_same_on_any_machine(model)
     assert planner.options.optimize_iterations is None  # the planner's own options are left as they were
     with pytest.raises(InvalidArgument, match="optimize_iterations"):
         ExecutionOptions(optimize_iterations=0)
+
+
+def test_a_deviation_keeps_the_plan_while_the_model_says_the_rest_of_it_still_succeeds(model):
+    """replan="prediction": shoved 3 cm after the first push, the object is off the plan; the rest of
+    the plan predicted from there still ends within a 6 cm success region, so the plan is kept (its
+    expected poses move with the shove), where Kayser's deviation rule replans; a 5 mm region
+    the shoved plan cannot reach replans under both rules."""
+    planner = Planner(model, max_iterations=5000)
+
+    def run(rule, tol, budget=25):
+        robot = ShovedRobot(model, (0, 0, 0))
+        options = ExecutionOptions(replan=rule, success_tolerance=tol, max_pushes=budget)
+        return Executor(planner, robot.observe, robot.execute, options).run((0.25, 0.1, 0.5), seed=2)
+
+    kept = run("prediction", (0.06, 0.2))
+    assert kept.plans[0].num_pushes >= 2  # a push is left to keep after the shove
+    assert kept.success and kept.num_replans == 0 and len(kept.plans) == 1
+    assert not kept.steps[0].replanned and "(kept)" in kept.steps[0].why
+    shoved = np.asarray(kept.steps[0].observed_pose) - np.asarray(kept.plans[0].poses[1])
+    np.testing.assert_allclose(shoved, [0.0, 0.03, 0.0], atol=1e-6)
+    for step, planned in zip(kept.steps[1:], kept.plans[0].poses[2:]):  # later steps expect the shifted poses
+        np.testing.assert_allclose(step.planned_pose[:2], planned[:2] + [0.0, 0.03], atol=1e-6)
+    assert run("deviation", (0.06, 0.2)).steps[0].replanned
+    assert run("prediction", (0.005, 0.2), budget=2).steps[0].replanned
+    with pytest.raises(InvalidArgument, match="replan must be one of deviation, prediction"):
+        ExecutionOptions(replan="never")
