@@ -364,6 +364,15 @@ def check_bench_object(obj: str) -> None:
     _check_footprints(ObjectSpec.from_dict(fm.object_spec) if fm.object_spec else spec, spec)
 
 
+def one_torch_thread(policy: str) -> None:
+    """A Push-Net policy's network runs on one thread in a worker process: the workers already fill
+    the cores, and more threads per worker thrash (Push-Net ran about 100 times slower without this)."""
+    if "pushnet" in policy:
+        import torch
+
+        torch.set_num_threads(1)
+
+
 def run_options(policy: str, max_pushes: int, adapt: bool, optimize_iterations: int | None) -> ExecutionOptions:
     """The executor's options of one benchmark run: the push budget, adaptation (Kayser policies
     only) and the optimiser's per-plan budget of extension attempts (the optimising policies)."""
@@ -374,10 +383,7 @@ def run_options(policy: str, max_pushes: int, adapt: bool, optimize_iterations: 
 def run_trial(args) -> dict:
     """Run one (trial, policy) pair; returns a JSON-able row."""
     trial, policy, max_pushes, pushnet, world, realism, adapt, optimize_iterations = args
-    if "pushnet" in policy:
-        import torch
-
-        torch.set_num_threads(1)  # one thread per worker process: the workers already fill the cores
+    one_torch_thread(policy)
     obj, _, model = trial.object.partition(":")
     model = model or obj
     tol = TOLERANCES[trial.tolerance]

@@ -220,10 +220,11 @@ def _run_one(job) -> dict:
     """One protocol trial as a JSON-able row (a process entry point)."""
     from pathlib import Path
 
-    from .bench import TOLERANCES, _planner_tolerance, _success_tolerance, run_options, simulate_run
+    from .bench import TOLERANCES, _planner_tolerance, _success_tolerance, one_torch_thread, run_options, simulate_run
     from .errors import PokeplanError
 
     t, policy, models_dir, max_pushes, world, realism, pushnet, adapt, optimize_iterations = job
+    one_torch_thread(policy)
     model = Path(models_dir) / f"{t.object}.safetensors" if policy.startswith("kayser") else "box_uniform"
     try:  # "box_uniform" is unused by GRP and Push-Net (they need no forward model)
         rec = simulate_run(t.goal, t.start, protocol_object(t.object, t.com), model, None, policy, t.task,
