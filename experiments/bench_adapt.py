@@ -3,6 +3,7 @@
 Usage (from the repository root):
     python experiments/bench_adapt.py [--trials 20] [--seed 0] [--workers 2] [--model box_uniform]
         [--objects box_uniform,box_biased,box_corner] [--methods none,auto,auto+predict] [--scene u_trap] [--risk 0]
+        [--optimize-iterations N]
         [--out experiments/results/bench_adapt.json]
 
 Every object in ``--objects`` is simulated in PyBullet and planned for with ``--model`` (a model of
@@ -15,7 +16,8 @@ scene instead (60 pushes). For each method (``none``: no adaptation; ``auto``, `
 from the observed pose by the adapted model, still reaches the goal) the same trials run, and the JSON
 reports per object and
 method: success rate, pushes and replans per run (mean over all runs), and planning time per
-(re)plan call.
+(re)plan call. ``--optimize-iterations N`` optimises every plan with that budget of extension
+attempts (``pokeplan run`` optimises every plan by default); without it the plans are first solutions.
 """
 
 from __future__ import annotations
@@ -37,12 +39,13 @@ def run_one(job):
     from pokeplan.bench import SCENE_PUSH_BUDGET, TOLERANCES, _planner_tolerance, simulate_run
     from pokeplan.execute import ExecutionOptions
 
-    obj, model, variant, goal, start, seed, scene, risk = job
+    obj, model, variant, goal, start, seed, scene, risk, optimize_iterations = job
     method, _, rule = variant.partition("+")
     budget = SCENE_PUSH_BUDGET if scene else 25
     opts = ExecutionOptions(max_pushes=budget, adapt=method != "none",
                             adapt_options=None if method == "none" else AdaptOptions(method=method),
-                            replan="prediction" if rule == "predict" else "deviation")
+                            replan="prediction" if rule == "predict" else "deviation",
+                            optimize="all" if optimize_iterations else None, optimize_iterations=optimize_iterations)
     tol = TOLERANCES["pushnet"]
     rec = simulate_run(goal, start, obj, model, scene, "kayser", "both", seed=seed, success_tolerance=tol,
                        plan_tolerance=_planner_tolerance("both", tol), options=opts,
@@ -64,6 +67,9 @@ def main():
     ap.add_argument("--methods", default="none,auto")
     ap.add_argument("--scene", default=None)
     ap.add_argument("--risk", type=float, default=0.0)
+    ap.add_argument("--optimize-iterations", type=int, default=None,
+                    help="optimise every plan with this budget of extension attempts (as pokeplan run optimises "
+                         "every plan by default); without it the plans are first solutions")
     ap.add_argument("--out", default="experiments/results/bench_adapt.json")
     args = ap.parse_args()
     from pokeplan.bench import SCENE_QUERIES, make_trials
@@ -75,7 +81,8 @@ def main():
     else:
         trials = make_trials(["both"], ["box_uniform"], args.trials, seed=args.seed)  # goals depend on seed, task, index only
         queries = [(t.goal, t.start, t.index) for t in trials]
-    jobs = [(o, args.model, m, g, s, seed, args.scene, args.risk) for o in objects for m in methods
+    jobs = [(o, args.model, m, g, s, seed, args.scene, args.risk, args.optimize_iterations)
+            for o in objects for m in methods
             for g, s, seed in queries]
     t0 = time.perf_counter()
     with mp.get_context("spawn").Pool(args.workers) as pool:
