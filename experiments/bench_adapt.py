@@ -14,8 +14,7 @@ scene instead (60 pushes). For each method (``none``: no adaptation; ``auto``, `
 ``last_layer``: :mod:`pokeplan.adapt`; a ``+predict`` suffix replans with
 ``ExecutionOptions(replan="prediction")``: a deviation keeps the plan while the rest of it, predicted
 from the observed pose by the adapted model, still reaches the goal) the same trials run, and the JSON
-reports per object and
-method: success rate, pushes and replans per run (mean over all runs), and planning time per
+reports per object and method: success rate, pushes and replans per run (mean over all runs), and planning time per
 (re)plan call. ``--optimize-iterations N`` optimises every plan with that budget of extension
 attempts (``pokeplan run`` optimises every plan by default); without it the plans are first solutions.
 """
