@@ -101,7 +101,7 @@ def main():
         rows = kept + rows
     summary = {}
     for kind in kinds:
-        for n in sizes:
+        for n in sorted({r["n"] for r in rows if r["kind"] == kind}):
             rs = [r for r in rows if r["kind"] == kind and r["n"] == n]
             if not rs:
                 continue
@@ -121,7 +121,7 @@ def main():
         for ax, key, label in ((axes[0], "translation_mm", "translation error (mm)"),
                                (axes[1], "angle_rad", "angle error (rad)")):
             for kind in kinds:
-                ns = [n for n in sizes if f"{kind}|{n}" in summary]
+                ns = sorted({r["n"] for r in rows if r["kind"] == kind})  # merged kinds keep their own sizes
                 s = [summary[f"{kind}|{n}"][key] for n in ns]
                 ax.plot(ns, [v["mean"] for v in s], marker="o", label=kind)
                 ax.fill_between(ns, [v["min"] for v in s], [v["max"] for v in s], alpha=0.2)
