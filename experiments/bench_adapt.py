@@ -74,6 +74,12 @@ def main():
     from pokeplan.bench import SCENE_QUERIES, make_trials
 
     objects, methods = args.objects.split(","), args.methods.split(",")
+    for m in methods:
+        base, _, rule = m.partition("+")
+        if base not in ("none", "auto", "physics", "last_layer") or rule not in ("", "predict"):
+            raise SystemExit(f"--methods: {m!r} is not none, auto, physics or last_layer with an optional +predict")
+    if args.optimize_iterations is not None and args.optimize_iterations < 1:
+        raise SystemExit("--optimize-iterations must be at least 1")
     if args.scene:
         start, goal = SCENE_QUERIES[args.scene]
         queries = [(goal, start, args.seed + i) for i in range(args.trials)]

@@ -59,6 +59,14 @@ def main():
     ap.add_argument("--out", default="experiments/results/learning_curve.json")
     ap.add_argument("--plot", default="experiments/results/learning_curve.png")
     args = ap.parse_args()
+    old = None
+    if args.merge and Path(args.out).is_file():  # checked before any work: the rows must be of this object
+        import json
+
+        old = json.loads(Path(args.out).read_text())
+        if old["results"].get("object") != args.object or old["results"].get("test_samples") != args.test_samples:
+            raise SystemExit(f"--merge: {args.out} holds {old['results'].get('object')} scored on "
+                             f"{old['results'].get('test_samples')} pushes, not {args.object} on {args.test_samples}")
     from pokeplan.composite import fit_model
     from pokeplan.model import Metrics, ModelConfig
     from pokeplan.objects import load_object
@@ -91,10 +99,7 @@ def main():
                 print(f"{kind:9s} n={n:5d} seed={seed} {rows[-1]['translation_mm']:6.2f} mm "
                       f"{rows[-1]['angle_rad']:.4f} rad  ({rows[-1]['seconds']:.1f} s)", flush=True)
     earlier = []
-    if args.merge and Path(args.out).is_file():
-        import json
-
-        old = json.loads(Path(args.out).read_text())
+    if old is not None:
         earlier = old["results"].get("earlier_runs", []) + [old["provenance"]]
         kept = [r for r in old["results"]["rows"] if r["kind"] not in kinds]
         kinds = list(dict.fromkeys([r["kind"] for r in kept])) + kinds

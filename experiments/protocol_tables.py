@@ -43,11 +43,17 @@ def main():
         f = Path(name)
         rows = _rows(f)
         settings = json.loads((f / "settings.json").read_text()) if (f / "settings.json").exists() else {}
-        for policy in sorted({r["policy"] for r in rows}):
+        present = {r["policy"] for r in rows}
+        missing = [p for p in wanted.split(",") if p and p not in present]
+        if missing:
+            raise SystemExit(f"{f}: no rows of {', '.join(missing)} (it has {', '.join(sorted(present))})")
+        for policy in sorted(present):
             if wanted and policy not in wanted.split(","):
                 continue
             mine = [r for r in rows if r["policy"] == policy]
-            label = f"{policy} ({f.name})"
+            label = f"{policy} ({f})"
+            if label in columns:
+                raise SystemExit(f"{label} is given twice")
             columns[label] = mine
             repeats = len({r["repeat"] for r in mine})
             notes.append(f"- {label}: {len(mine)} runs, {repeats} repeats; settings {json.dumps(settings, sort_keys=True)}")

@@ -211,10 +211,10 @@ def simulate_run(goal, start=(0.0, 0.0, 0.0), object_name: str | None = None, mo
 
                 extra["scorer"] = PushNetScorer(net, ObjectSpec.from_dict(fm.object_spec))
             planner = Planner(fm, scene, position_tolerance=pt[0], orientation_tolerance=pt[1], **extra)
-            run_options = replace(options, success_tolerance=success_tolerance or pt)
+            exec_options = replace(options, success_tolerance=success_tolerance or pt)
             if policy in OPTIMIZING and options.optimize is None:
-                run_options = replace(run_options, optimize=OPTIMIZING[policy])
-            ex = Executor(planner, sim.observe, sim.execute, run_options)
+                exec_options = replace(exec_options, optimize=OPTIMIZING[policy])
+            ex = Executor(planner, sim.observe, sim.execute, exec_options)
             return ex.run(goal, seed=seed)
         tol = success_tolerance or pt
         region_goal = np.asarray(goal.pose if overhang is not None else goal, float)
@@ -366,8 +366,11 @@ def check_bench_object(obj: str) -> None:
 
 def one_torch_thread(policy: str) -> None:
     """A Push-Net policy's network runs on one thread in a worker process: the workers already fill
-    the cores, and more threads per worker thrash (Push-Net ran about 100 times slower without this)."""
-    if "pushnet" in policy:
+    the cores, and more threads per worker thrash (Push-Net ran about 100 times slower without this).
+    The caller's own process (one worker runs there) keeps its thread count."""
+    import multiprocessing
+
+    if "pushnet" in policy and multiprocessing.parent_process() is not None:
         import torch
 
         torch.set_num_threads(1)
@@ -478,7 +481,7 @@ def run_bench(trials, policies, out: Path | None = None, workers: int = 2, max_p
     budget of extension attempts per plan (:attr:`ExecutionOptions.optimize_iterations`).
     """
     policies, workers, max_pushes = check_run_args(policies, workers, max_pushes, pushnet)
-    run_options(policies[0], max_pushes, adapt, optimize_iterations)  # checks optimize_iterations
+    run_options("kayser_opt_all", max_pushes, adapt, optimize_iterations)  # checks optimize_iterations
     if not isinstance(adapt, bool):
         raise InvalidArgumentType(f"adapt must be True or False, got {adapt!r:.20}")
     if isinstance(trials, (str, bytes)) or not all(isinstance(t, Trial) for t in trials):

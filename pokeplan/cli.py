@@ -803,6 +803,11 @@ def run_cmd(goal, overhang, com_margin, start, object_name, model_name, scene, p
         from .bench import EDGE_WORLD
 
         world = EDGE_WORLD  # PyBullet on a table with edges: an object pushed too far falls off
+    if policy != "kayser" and (replan != "deviation" or optimize_iterations is not None):
+        raise PokeplanError("--replan and --optimize-iterations are for --policy kayser (it plans); "
+                            f"{policy} does not")
+    if optimize_iterations is not None and (optimize == "none" or scorer != "model"):
+        raise PokeplanError("--optimize-iterations needs --optimize first or all, with --scorer model")
     options = ExecutionOptions(position_threshold=position_threshold, orientation_threshold=orientation_threshold,
                                max_pushes=max_pushes, plan_time_limit=plan_time_limit,
                                adapt=adapt and policy == "kayser",
@@ -842,7 +847,8 @@ def run_cmd(goal, overhang, com_margin, start, object_name, model_name, scene, p
         for i, st in enumerate(rec.steps):
             o, pl = st.observed_pose, st.planned_pose
             click.echo(f"{i + 1:3d} observed ({o[0]:+.3f}, {o[1]:+.3f}, {o[2]:+.3f})  planned ({pl[0]:+.3f}, "
-                       f"{pl[1]:+.3f}, {pl[2]:+.3f})" + (f"  replanned: {st.why}" if st.replanned else ""))
+                       f"{pl[1]:+.3f}, {pl[2]:+.3f})" + (f"  replanned: {st.why}" if st.replanned else
+                                                         f"  {st.why}" if st.why else ""))
     if rec.reason == "object_lost":
         sys.exit(4)
     if not rec.success:

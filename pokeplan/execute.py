@@ -8,8 +8,8 @@ sampling-based plan is not thrown away after every step (as plain MPC would).
 With ``replan="prediction"`` a deviation is first checked against the model:
 the rest of the plan's pushes are predicted from the observed pose (with the
 adapted model when the run adapts), and the plan is kept, its expected poses
-updated, when those predictions stay collision-free and end in the plan's goal
-region; only a plan that no longer reaches the goal is replanned.
+updated, when those predictions stay collision-free and end in the run's
+success region; only a plan the model says no longer succeeds is replanned.
 
 Pushes are object-centric: the next control (s, beta, d) of the plan is
 applied to the object where it *is* (the observed pose), not where the plan

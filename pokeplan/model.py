@@ -718,7 +718,8 @@ def fit(features, targets, config: ModelConfig | None = None, seed: int = 0, obj
     check_training_data(features, targets, object_ids)
     t0 = time.perf_counter()
     tr, va, te = split_indices(len(features), seed)
-    explored_features, explored_targets = features, targets
+    explored_features, explored_targets, explored_train = features, targets, tr
+    symmetries = list(symmetries)
     if symmetries:
         from .symmetry import augment
 
@@ -779,7 +780,8 @@ def fit(features, targets, config: ModelConfig | None = None, seed: int = 0, obj
         return FitResult(model, tc, vc, best_epoch, best, None, {}, time.perf_counter() - t0, None, None)
     pred = model.predict(features[te])
     test = Metrics.of(pred, targets[te], config.eta)
-    base = baselines(features[tr], targets[tr], features[te], targets[te], config.eta)
+    # the reference predictors see the explored training pushes (not their images), as in a plain fit
+    base = baselines(features[explored_train], targets[explored_train], features[te], targets[te], config.eta)
     model.meta["test_metrics"] = test.to_dict()
     model.meta["baselines"] = {k: v.to_dict() for k, v in base.items()}
     return FitResult(model, tc, vc, best_epoch, best, test, base, time.perf_counter() - t0, pred, targets[te])

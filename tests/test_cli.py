@@ -108,3 +108,13 @@ def test_import_is_light():
 def test_scenes_lists_builtins():
     res = run("scenes")
     assert res.exit_code == 0 and "wall_gap" in res.output and "wall north (box)" in res.output
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--policy", "grp", "--replan", "prediction"], "--replan and --optimize-iterations are for --policy kayser"),
+    (["--optimize", "none", "--optimize-iterations", "50"], "--optimize-iterations needs --optimize first or all"),
+    (["--replan", "sometimes"], "Invalid value for '--replan'"),
+])
+def test_run_refuses_replanning_options_it_would_ignore(extra, message):
+    res = CliRunner().invoke(main, ["run", "--goal", "0.2,0,0", *extra])
+    assert res.exit_code == 2 and message in res.output + (res.stderr or "")

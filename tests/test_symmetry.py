@@ -8,7 +8,7 @@ import pytest
 
 from pokeplan import se2
 from pokeplan.composite import fit_model
-from pokeplan.errors import InvalidArgument
+from pokeplan.errors import InvalidArgument, InvalidArgumentType
 from pokeplan.model import ModelConfig
 from pokeplan.objects import PushBounds, load_object
 from pokeplan.physics import QuasiStaticModel
@@ -106,5 +106,31 @@ def test_symmetric_needs_the_object_and_a_flag():
     f = pushes(load_object("box_uniform"), 20, 0)
     with pytest.raises(InvalidArgument, match="needs the object"):
         fit_model(f, f[:, :3], "mlp", None, symmetric=True)
-    with pytest.raises(Exception, match="symmetric must be True or False"):
+    with pytest.raises(InvalidArgumentType, match="symmetric must be True or False"):
         fit_model(f, f[:, :3], "mlp", load_object("box_uniform"), symmetric="yes")
+
+
+def test_fit_symmetric_through_the_cli_says_which_symmetries_it_used(tmp_path):
+    """A small dataset of the box (outcomes from the analytic model, in a real SQLite file) fitted with
+    --symmetric names the box's three symmetries; the right triangle's has none and says so."""
+    from click.testing import CliRunner
+
+    from pokeplan.cli import main
+    from pokeplan.dataset import Dataset, Sample
+    from pokeplan.model import load_model
+
+    for name, expected in (("box_uniform", "3 images of each training push"), ("triangle", "symmetries: none")):
+        spec = load_object(name)
+        f = pushes(spec, 60, 4)
+        y = QuasiStaticModel(spec.contour).predict(f)
+        data, out = tmp_path / f"{name}.sqlite", tmp_path / f"{name}.safetensors"
+        with Dataset.create(data, spec) as ds:
+            run = ds.begin_run(0, 1, len(f), {})
+            for k, (fi, yi) in enumerate(zip(f, y)):
+                ds.append(run, Sample(0, k, 0, 0.0, fi, yi, np.zeros(3), yi, False, 0.0))
+            ds.end_run(run, "complete")
+        res = CliRunner().invoke(main, ["fit", str(data), "--out", str(out), "--symmetric", "--epochs", "20"])
+        assert res.exit_code == 0, res.output
+        assert expected in res.output
+        assert load_model(str(out)).meta["symmetries"] == names(spec)
+
