@@ -696,8 +696,9 @@ def fit(features, targets, config: ModelConfig | None = None, seed: int = 0, obj
             result is a ``residual`` model predicting prior + networks.
         symmetries: :class:`pokeplan.symmetry.Symmetry` objects of the object
             (:func:`pokeplan.symmetry.object_symmetries`): the training split also holds every
-            training push's image under each, so one push teaches |G| (validation and test
-            stay the explored pushes).
+            training push's image under each, so one push teaches |G| (validation, test and
+            the reference predictors stay the explored pushes; an ensemble's bootstrap
+            resamples the training split with its images).
     The test split is the same for every kind and member count (it depends only on
     ``seed`` and N), so the kinds' test metrics compare.
     """
