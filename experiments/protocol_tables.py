@@ -35,7 +35,7 @@ def main():
     ap.add_argument("folders", nargs="+")
     ap.add_argument("--out", default="experiments/results/protocol_combined.md")
     args = ap.parse_args()
-    from pokeplan.protocol import PAPER, summarise
+    from pokeplan.protocol import PAPER, cell, summarise
 
     columns, notes = {}, []
     for spec in args.folders:
@@ -57,12 +57,6 @@ def main():
             columns[label] = mine
             repeats = len({r["repeat"] for r in mine})
             notes.append(f"- {label}: {len(mine)} runs, {repeats} repeats; settings {json.dumps(settings, sort_keys=True)}")
-
-    def cell(s):
-        if s is None:
-            return "—"
-        steps = "—" if s["steps"] is None else f"{s['steps']:.2f} ± {s['steps_std']:.2f}"
-        return f"{s['success_pct']:.1f} ± {s['success_std']:.1f}% / {steps} (n={s['n']})"
 
     labels = list(columns)
     summaries = {k: summarise(v)[v[0]["policy"]] for k, v in columns.items()}

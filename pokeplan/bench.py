@@ -376,6 +376,15 @@ def one_torch_thread(policy: str) -> None:
         torch.set_num_threads(1)
 
 
+def check_optimize_iterations(optimize_iterations: int | None) -> int | None:
+    """The optimising policies' budget of extension attempts per plan: None or a positive integer."""
+    if optimize_iterations is None:
+        return None
+    from .search.problem import MAX_ITERATIONS
+
+    return validate.integer(optimize_iterations, "optimize_iterations", 1, MAX_ITERATIONS)
+
+
 def run_options(policy: str, max_pushes: int, adapt: bool, optimize_iterations: int | None) -> ExecutionOptions:
     """The executor's options of one benchmark run: the push budget, adaptation (Kayser policies
     only) and the optimiser's per-plan budget of extension attempts (the optimising policies)."""
@@ -481,7 +490,7 @@ def run_bench(trials, policies, out: Path | None = None, workers: int = 2, max_p
     budget of extension attempts per plan (:attr:`ExecutionOptions.optimize_iterations`).
     """
     policies, workers, max_pushes = check_run_args(policies, workers, max_pushes, pushnet)
-    run_options("kayser_opt_all", max_pushes, adapt, optimize_iterations)  # checks optimize_iterations
+    optimize_iterations = check_optimize_iterations(optimize_iterations)
     if not isinstance(adapt, bool):
         raise InvalidArgumentType(f"adapt must be True or False, got {adapt!r:.20}")
     if isinstance(trials, (str, bytes)) or not all(isinstance(t, Trial) for t in trials):

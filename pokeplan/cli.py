@@ -909,7 +909,7 @@ def bench(tasks, objects, policies, pushnet_path, n_trials, scenes, scene_object
         realism.factory(world)  # fail fast: randomisation needs PyBullet
     if optimize_iterations is not None and not any(p in bm.OPTIMIZING for p in policy_list):
         raise PokeplanError("--optimize-iterations needs an optimising policy (kayser_opt or kayser_opt_all)")
-    bm.run_options("kayser_opt_all", 25, adapt, optimize_iterations)  # a one-line error for a bad budget
+    optimize_iterations = bm.check_optimize_iterations(optimize_iterations)
     if protocol == "pushnet":
         return _bench_pushnet_protocol(task_list, objects, policy_list, repeats, seed, models_dir, world, realism,
                                        pushnet_path, Path(out), as_json, workers, adapt, backend, address,

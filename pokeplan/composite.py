@@ -176,8 +176,8 @@ def fit_model(features, targets, kind: str = "mlp", spec=None, config: ModelConf
     from .symmetry import augment, object_symmetries
 
     symmetries = object_symmetries(spec) if symmetric else []
-    if symmetric:
-        extra_meta = {"symmetries": [], **(extra_meta or {})}  # fm.fit writes the ones it used
+    if symmetric:  # recorded even when none was found
+        extra_meta = {"symmetries": [g.describe() for g in symmetries], **(extra_meta or {})}
     if kind in ("mlp", "ensemble"):
         return fm.fit(features, targets, config, seed=seed, object_spec=object_spec, progress=progress,
                       extra_meta=extra_meta, members=members, symmetries=symmetries)
@@ -202,8 +202,6 @@ def fit_model(features, targets, kind: str = "mlp", spec=None, config: ModelConf
             "split": {"seed": seed, "train": len(tr), "validation": len(va), "test": len(te)},
             "pokeplan_version": fm.__version__, "eta": eta,
             "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), **physics_meta}
-    if symmetric:
-        meta["symmetries"] = [g.describe() for g in symmetries]
     model = CompositeModel(prior, [], meta)
     pred = model.predict(features[te])
     test = fm.Metrics.of(pred, targets[te], eta)

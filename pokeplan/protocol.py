@@ -190,7 +190,7 @@ def run_protocol(trials, policy: str = "kayser", models_dir=None, max_pushes: in
     """
     from pathlib import Path
 
-    from .bench import POLICIES, policy_name, run_options
+    from .bench import POLICIES, check_optimize_iterations, policy_name
 
     if policy not in POLICIES:
         policy = policy_name(policy)
@@ -200,7 +200,7 @@ def run_protocol(trials, policy: str = "kayser", models_dir=None, max_pushes: in
     check_models_dir([policy], models_dir)
     if not isinstance(adapt, bool):
         raise InvalidArgumentType(f"adapt must be True or False, got {adapt!r:.20}")
-    run_options(policy, max_pushes, adapt, optimize_iterations)  # checks optimize_iterations
+    optimize_iterations = check_optimize_iterations(optimize_iterations)
     from .backends import backend as get_backend, portable_ref
 
     bk = get_backend(backend, address)  # a missing Ray fails here, before anything runs
@@ -239,17 +239,19 @@ def _run_one(job) -> dict:
     return {"key": t.key, "policy": policy, "task": t.task, "object": t.object, "com_index": t.com_index,
             "orientation_index": t.orientation_index, "repeat": t.repeat, **row}
 
+def cell(s: dict | None) -> str:
+    """One table cell: success % ± std over repeats / steps ± std (n runs), from :func:`summarise`."""
+    if s is None:
+        return "—"
+    steps = "—" if s["steps"] is None else f"{s['steps']:.2f} ± {s['steps_std']:.2f}"
+    return f"{s['success_pct']:.1f} ± {s['success_std']:.1f}% / {steps} (n={s['n']})"
+
+
 def table(summary: dict, settings: str = "") -> str:
     """Markdown in the shape of Push-Net's Tables I-III: per object and overall, success % ± std over
     repeats and steps ± std, for each policy, with the paper's own overall numbers beside."""
     policies = sorted(summary)
     objects = sorted({o for p in policies for o in summary[p]["objects"]})
-
-    def cell(s):
-        if s is None:
-            return "—"
-        steps = "—" if s["steps"] is None else f"{s['steps']:.2f} ± {s['steps_std']:.2f}"
-        return f"{s['success_pct']:.1f} ± {s['success_std']:.1f}% / {steps} (n={s['n']})"
 
     out = [f"Push-Net protocol: {settings}".rstrip(": "),
            "success within a 5 cm radius and 10°, at most 25 pushes; mean ± std over repeats", "",
