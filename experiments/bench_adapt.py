@@ -11,7 +11,9 @@ the uniform box: box_biased and box_corner have their centre of mass elsewhere, 
 does not know). Each trial is Push-Net's "both" task (a goal position and orientation, ±5 cm /
 ±10°, at most 25 pushes) from the bench's seeded goals; with ``--scene`` the fixed query of that
 scene instead (60 pushes). For each method (``none``: no adaptation; ``auto``, ``physics``,
-``last_layer``: :mod:`pokeplan.adapt`; a ``+predict`` suffix replans with
+``last_layer``: :mod:`pokeplan.adapt`; ``oracle``: no adaptation, the model corrected to the simulated
+object's true centre of mass by :func:`pokeplan.adapt.with_centre_of_mass`, the ceiling of physics
+adaptation; a ``+predict`` suffix replans with
 ``ExecutionOptions(replan="prediction")``: a deviation keeps the plan while the rest of it, predicted
 from the observed pose by the adapted model, still reaches the goal) the same trials run, and the JSON
 reports per object and method: success rate, pushes and replans per run (mean over all runs), and planning time per
@@ -41,8 +43,15 @@ def run_one(job):
     obj, model, variant, goal, start, seed, scene, risk, optimize_iterations = job
     method, _, rule = variant.partition("+")
     budget = SCENE_PUSH_BUDGET if scene else 25
-    opts = ExecutionOptions(max_pushes=budget, adapt=method != "none",
-                            adapt_options=None if method == "none" else AdaptOptions(method=method),
+    if method == "oracle":  # the start model corrected to the simulated object's true centre of mass
+        from pokeplan.adapt import with_centre_of_mass
+        from pokeplan.model import load_model
+        from pokeplan.objects import load_object
+
+        model = with_centre_of_mass(load_model(model), load_object(obj).com_offset)
+    adapting = method not in ("none", "oracle")
+    opts = ExecutionOptions(max_pushes=budget, adapt=adapting,
+                            adapt_options=AdaptOptions(method=method) if adapting else None,
                             replan="prediction" if rule == "predict" else "deviation",
                             optimize="all" if optimize_iterations else None, optimize_iterations=optimize_iterations)
     tol = TOLERANCES["pushnet"]
@@ -76,8 +85,9 @@ def main():
     objects, methods = args.objects.split(","), args.methods.split(",")
     for m in methods:
         base, _, rule = m.partition("+")
-        if base not in ("none", "auto", "physics", "last_layer") or rule not in ("", "predict"):
-            raise SystemExit(f"--methods: {m!r} is not none, auto, physics or last_layer with an optional +predict")
+        if base not in ("none", "auto", "physics", "last_layer", "oracle") or rule not in ("", "predict"):
+            raise SystemExit(f"--methods: {m!r} is not none, auto, physics, last_layer or oracle with an optional "
+                             "+predict")
     if args.optimize_iterations is not None and args.optimize_iterations < 1:
         raise SystemExit("--optimize-iterations must be at least 1")
     if args.scene:

@@ -30,7 +30,8 @@ to a file):
   those executed.
 - ``auto`` (the default): both side by side, and after each push the model
   (the start model, ``physics`` or ``last_layer``) whose one-step-ahead
-  predictions of the run's pushes were best so far. Each push is predicted
+  predictions of the run's pushes were best so far (a tie, as after the first push,
+  goes to an adapted model). Each push is predicted
   before it is learned from, so this choice is made out of sample: an
   adaptation that does not help (a footprint the few physics parameters cannot
   explain) is not used.
@@ -52,7 +53,7 @@ from .errors import InvalidArgument, InvalidArgumentType
 from .physics import PARAM_NAMES as PARAMS  # (ls_scale, pusher_friction, com_x, com_y)
 from .validate import integer, number
 
-__all__ = ["AdaptOptions", "OnlineAdapter", "ADAPT_METHODS"]
+__all__ = ["AdaptOptions", "OnlineAdapter", "ADAPT_METHODS", "with_centre_of_mass"]
 
 ADAPT_METHODS = ("auto", "physics", "last_layer")
 
@@ -65,14 +66,19 @@ class AdaptOptions:
     prior_sigma: std of the physics parameters' prior around the trained values
     (limit-surface scale, pusher friction, centre of mass x and y in m).
     correction_scale, noise: (m, rad) prior std of the last-layer correction and
-    the observation noise of a displacement.
+    the observation noise of a displacement. The noise is what remains of a planned
+    push's error once the centre of mass is known: the uniform box's network
+    corrected to box_biased's or box_corner's true centre of mass still misses the
+    pushes the planner chooses by about 5 mm and 0.1 rad per component
+    (``experiments/adapt_replay.py``), so (7 mm, 0.09 rad); a smaller noise trusts
+    one push too much and the estimate jumps from push to push.
     """
 
     method: str = "auto"
     window: int = 30
     prior_sigma: tuple[float, float, float, float] = (0.3, 0.15, 0.02, 0.02)
     correction_scale: tuple[float, float] = (0.005, 0.05)
-    noise: tuple[float, float] = (0.003, 0.03)
+    noise: tuple[float, float] = (0.007, 0.09)
 
     def __post_init__(self):
         if self.method not in ADAPT_METHODS:
@@ -163,7 +169,9 @@ class OnlineAdapter:
             self._scores[name] += math.hypot(e[0], e[1]) + eta * abs(float(se2.wrap_angle(e[2])))
         for a in self._candidates.values():
             a.update(f, y)
-        best = min(self._scores, key=lambda n: (self._scores[n], n != "none"))
+        # a tie (after the first push every candidate predicted it with the start model) goes to
+        # the adapted models: they hold that push's information, and "none" wins once it predicts better
+        best = min(self._scores, key=lambda n: (self._scores[n], n == "none"))
         self.chosen = best
         self.model = self.initial if best == "none" else self._candidates[best].model
         self.last_info = {"chosen": best, "one_step_errors": {k: round(float(v), 6) for k, v in self._scores.items()},
@@ -194,6 +202,11 @@ class OnlineAdapter:
         self._theta, self._theta_model = theta, model
         self.last_info = {"parameters": {k: float(v) for k, v in zip(PARAMS, theta)},
                           "start_parameters": {k: float(v) for k, v in zip(PARAMS, theta0)}}
+        return self._corrected(model)
+
+    def _corrected(self, model):
+        """The start model with its physics part moved to the quasi-static ``model``'s parameters."""
+        base = self.initial
         if not self._ridge:  # a physics-only model: the new parameters are the model
             return base.with_prior(model)
         delta = model.predict(self._synthetic) - self._physics0_synthetic  # (S, 3)
@@ -234,6 +247,26 @@ class OnlineAdapter:
     def summary(self) -> dict:
         """What adaptation did: method, updates, pushes in the window, the latest parameters."""
         return {"method": self.method, "updates": self.updates, "window_pushes": self.pushes, **self.last_info}
+
+
+def with_centre_of_mass(model, com) -> object:
+    """``model`` corrected for an object whose centre of mass is at ``com`` (x, y in m, object
+    frame, from the footprint's centre) instead of where the model has it: the correction the
+    ``physics`` adaptation makes once it has found that centre (the model's quasi-static part, or
+    proxy, moved to it; the other parameters kept). ``model`` is not changed.
+
+    For a known change (a weight put on the object) without pushes; the benchmarks use it as the
+    ceiling of physics adaptation (``bench_adapt.py --methods oracle``)."""
+    com = np.asarray(com, float).reshape(-1)
+    if com.shape != (2,) or not np.all(np.isfinite(com)):
+        raise InvalidArgument("com must be two finite numbers (x, y in m)")
+    adapter = OnlineAdapter(model, AdaptOptions(method="physics"))
+    phys0 = adapter._physics0
+    if not phys0.contour.contains(com[None], margin=0.002)[0]:
+        raise InvalidArgument(f"the centre of mass ({com[0]:.4f}, {com[1]:.4f}) m is not inside the footprint")
+    theta = phys0.params.copy()
+    theta[2:] = com
+    return adapter._corrected(phys0.with_params(theta))
 
 
 SYNTHETIC_PUSHES = 256
