@@ -12,7 +12,8 @@ sees):
 
 - ``start``: the model the runs start with;
 - ``auto``, ``physics``: :class:`pokeplan.adapt.OnlineAdapter` with its default options;
-- ``physics_noise3``: ``physics`` with the observation noise the adapter had before (3 mm, 0.03 rad);
+- ``physics_noise7``: ``physics`` with a larger observation noise (7 mm, 0.09 rad; the default is 3 mm, 0.03 rad),
+  about what is left of a planned push's error once the centre of mass is known;
 - ``oracle``: the start model corrected to the object's true centre of mass
   (:func:`pokeplan.adapt.with_centre_of_mass`): what physics adaptation reaches once it knows it;
 - ``own``: the object's own shipped model, where there is one (models/OBJECT.safetensors).
@@ -66,7 +67,7 @@ def replay(rows, model_name: str, obj: str) -> dict:
     if obj in shipped_model_names():
         fixed["own"] = load_model(obj)
     adapting = {"auto": AdaptOptions(), "physics": AdaptOptions(method="physics"),
-                "physics_noise3": AdaptOptions(method="physics", noise=(0.003, 0.03))}
+                "physics_noise7": AdaptOptions(method="physics", noise=(0.007, 0.09))}
     errors = {name: [[] for _ in range(STEPS)] for name in [*fixed, *adapting]}
     for r in rows:
         f = spec.features(np.array(r["controls"]).reshape(-1, 3))

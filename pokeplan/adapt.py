@@ -30,8 +30,7 @@ to a file):
   those executed.
 - ``auto`` (the default): both side by side, and after each push the model
   (the start model, ``physics`` or ``last_layer``) whose one-step-ahead
-  predictions of the run's pushes were best so far (a tie, as after the first push,
-  goes to an adapted model). Each push is predicted
+  predictions of the run's pushes were best so far. Each push is predicted
   before it is learned from, so this choice is made out of sample: an
   adaptation that does not help (a footprint the few physics parameters cannot
   explain) is not used.
@@ -66,19 +65,17 @@ class AdaptOptions:
     prior_sigma: std of the physics parameters' prior around the trained values
     (limit-surface scale, pusher friction, centre of mass x and y in m).
     correction_scale, noise: (m, rad) prior std of the last-layer correction and
-    the observation noise of a displacement. The noise is what remains of a planned
-    push's error once the centre of mass is known: the uniform box's network
-    corrected to box_biased's or box_corner's true centre of mass still misses the
-    pushes the planner chooses by about 5 mm and 0.1 rad per component
-    (``experiments/adapt_replay.py``), so (7 mm, 0.09 rad); a smaller noise trusts
-    one push too much and the estimate jumps from push to push.
+    the observation noise of a displacement. (7 mm, 0.09 rad), closer to what is
+    left of a planned push's error once the centre of mass is known, predicted the
+    next push better on box_biased but not on box_corner, and did not lower the
+    replans (``experiments/adapt_replay.py``, ``bench_adapt_fresh.json``).
     """
 
     method: str = "auto"
     window: int = 30
     prior_sigma: tuple[float, float, float, float] = (0.3, 0.15, 0.02, 0.02)
     correction_scale: tuple[float, float] = (0.005, 0.05)
-    noise: tuple[float, float] = (0.007, 0.09)
+    noise: tuple[float, float] = (0.003, 0.03)
 
     def __post_init__(self):
         if self.method not in ADAPT_METHODS:
@@ -169,9 +166,7 @@ class OnlineAdapter:
             self._scores[name] += math.hypot(e[0], e[1]) + eta * abs(float(se2.wrap_angle(e[2])))
         for a in self._candidates.values():
             a.update(f, y)
-        # a tie (after the first push every candidate predicted it with the start model) goes to
-        # the adapted models: they hold that push's information, and "none" wins once it predicts better
-        best = min(self._scores, key=lambda n: (self._scores[n], n == "none"))
+        best = min(self._scores, key=lambda n: (self._scores[n], n != "none"))
         self.chosen = best
         self.model = self.initial if best == "none" else self._candidates[best].model
         self.last_info = {"chosen": best, "one_step_errors": {k: round(float(v), 6) for k, v in self._scores.items()},

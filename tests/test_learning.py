@@ -200,6 +200,23 @@ def test_physics_adaptation_finds_the_centre_of_mass_and_lowers_the_error():
     assert a1 < 0.67 * a0 and t1 < t0
 
 
+def test_with_centre_of_mass_corrects_the_model_for_a_known_off_centre_object():
+    """The uniform box's network corrected to box_corner's true centre of mass predicts box_corner's
+    pushes (real PyBullet) better than the network itself, in angle by a third at least; the
+    network is unchanged, and a centre of mass outside the footprint is a clear error."""
+    from pokeplan.adapt import with_centre_of_mass
+
+    base = load_model("box_uniform")
+    f, y = _executed_pushes("box_corner", 12, seed=1)
+    corrected = with_centre_of_mass(base, load_object("box_corner").com_offset)
+    t0, a0 = _mean_error(base, f, y)
+    t1, a1 = _mean_error(corrected, f, y)
+    assert a1 < 0.67 * a0 and t1 < t0
+    assert _mean_error(base, f, y) == (t0, a0)
+    with pytest.raises(InvalidArgument, match="not inside the footprint"):
+        with_centre_of_mass(base, (0.2, 0.0))
+
+
 def test_adaptation_options_are_checked():
     with pytest.raises(InvalidArgument, match="adapt method"):
         AdaptOptions(method="magic")
