@@ -51,9 +51,10 @@ def run_one(job):
     rec = simulate_run(goal, start, obj, model, None, "kayser", "both", seed=seed, success_tolerance=tol,
                        plan_tolerance=_planner_tolerance("both", tol), options=opts)
     poses = [rec.start] + [s.observed_pose for s in rec.steps]
-    controls = [np.asarray(s.push.control, float).tolist() for s in rec.steps]
-    disps = [se2.relative(poses[i], poses[i + 1]).tolist() for i in range(len(rec.steps))]
-    return {"object": obj, "seed": seed, "controls": controls, "displacements": disps}
+    steps = len(rec.steps) - (rec.reason == "object_lost")  # a lost object's last push taught the adapter nothing
+    controls = [np.asarray(s.push.control, float).tolist() for s in rec.steps[:steps]]
+    disps = [se2.relative(poses[i], poses[i + 1]).tolist() for i in range(steps)]
+    return {"object": obj, "seed": seed, "reason": rec.reason, "controls": controls, "displacements": disps}
 
 
 def replay(rows, model_name: str, obj: str) -> dict:
@@ -100,8 +101,18 @@ def main():
     if args.trials < 1 or args.workers < 1:
         raise SystemExit("--trials and --workers must be at least 1")
     from pokeplan.bench import make_trials
+    from pokeplan.errors import PokeplanError
+    from pokeplan.model import load_model
+    from pokeplan.objects import load_object
 
     objects = args.objects.split(",")
+    try:
+        if not load_model(args.model).object_spec:
+            raise SystemExit(f"--model: {args.model} does not say which object it was trained for")
+        for o in objects:
+            load_object(o)
+    except PokeplanError as exc:
+        raise SystemExit(f"error: {exc}") from None
     trials = make_trials(["both"], ["box_uniform"], args.trials, seed=args.seed)
     jobs = [(o, args.model, t.goal, t.start, t.index) for o in objects for t in trials]
     t0 = time.perf_counter()

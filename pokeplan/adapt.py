@@ -65,10 +65,12 @@ class AdaptOptions:
     prior_sigma: std of the physics parameters' prior around the trained values
     (limit-surface scale, pusher friction, centre of mass x and y in m).
     correction_scale, noise: (m, rad) prior std of the last-layer correction and
-    the observation noise of a displacement. (7 mm, 0.09 rad), closer to what is
-    left of a planned push's error once the centre of mass is known, predicted the
-    next push better on box_biased but not on box_corner, and did not lower the
-    replans (``experiments/adapt_replay.py``, ``bench_adapt_fresh.json``).
+    the observation noise of a displacement. A larger noise, (7 mm, 0.09 rad), about
+    what is left of a planned push's error once the centre of mass is known, predicts
+    the next push better (``experiments/adapt_replay.py``), but together with a tie
+    rule favouring the adapted models it did not change the replans significantly
+    (``experiments/results/bench_adapt_fresh_noise7.json`` against
+    ``bench_adapt_fresh_before.json``), so the default stays.
     """
 
     method: str = "auto"
@@ -246,21 +248,37 @@ class OnlineAdapter:
 
 def with_centre_of_mass(model, com) -> object:
     """``model`` corrected for an object whose centre of mass is at ``com`` (x, y in m, object
-    frame, from the footprint's centre) instead of where the model has it: the correction the
-    ``physics`` adaptation makes once it has found that centre (the model's quasi-static part, or
-    proxy, moved to it; the other parameters kept). ``model`` is not changed.
+    frame, from the footprint's centre, as ``ObjectSpec.com_offset``) instead of where the
+    model's own object has it: the correction the ``physics`` adaptation makes once it has found
+    that centre (the model's quasi-static part, or its proxy, moved by the difference; the other
+    parameters kept). ``model`` (any kind) is not changed; for its own centre the result predicts
+    what it predicts.
 
-    For a known change (a weight put on the object) without pushes; the benchmarks use it as the
-    ceiling of physics adaptation (``bench_adapt.py --methods oracle``)."""
-    com = np.asarray(com, float).reshape(-1)
+    For a known change (a weight put on the object) without pushes; the benchmarks use it as an
+    oracle of physics adaptation (``bench_adapt.py --methods oracle``)."""
+    from .model import is_model
+
+    if not is_model(model):
+        raise InvalidArgumentType(f"model must be a forward model (load_model(name) gives one), got "
+                                  f"{type(model).__name__}")
+    try:
+        com = np.asarray(com, float).reshape(-1)
+    except (TypeError, ValueError):
+        raise InvalidArgumentType("com must be two numbers (x, y in m)") from None
     if com.shape != (2,) or not np.all(np.isfinite(com)):
         raise InvalidArgument("com must be two finite numbers (x, y in m)")
+    spec = model.object_spec
+    if not spec:
+        raise InvalidArgument("with_centre_of_mass needs a model that says which object (and centre of mass) "
+                              "it was trained for")
+    own = np.asarray(spec.get("com_offset", (0.0, 0.0)), float)
     adapter = OnlineAdapter(model, AdaptOptions(method="physics"))
     phys0 = adapter._physics0
-    if not phys0.contour.contains(com[None], margin=0.002)[0]:
-        raise InvalidArgument(f"the centre of mass ({com[0]:.4f}, {com[1]:.4f}) m is not inside the footprint")
     theta = phys0.params.copy()
-    theta[2:] = com
+    theta[2:] += com - own
+    if not phys0.contour.contains(theta[None, 2:], margin=0.002)[0]:
+        raise InvalidArgument(f"the centre of mass ({com[0]:.4f}, {com[1]:.4f}) m is not at least 2 mm inside "
+                              "the footprint")
     return adapter._corrected(phys0.with_params(theta))
 
 

@@ -203,18 +203,41 @@ def test_physics_adaptation_finds_the_centre_of_mass_and_lowers_the_error():
 def test_with_centre_of_mass_corrects_the_model_for_a_known_off_centre_object():
     """The uniform box's network corrected to box_corner's true centre of mass predicts box_corner's
     pushes (real PyBullet) better than the network itself, in angle by a third at least; the
-    network is unchanged, and a centre of mass outside the footprint is a clear error."""
+    network is unchanged."""
     from pokeplan.adapt import with_centre_of_mass
 
-    base = load_model("box_uniform")
     f, y = _executed_pushes("box_corner", 12, seed=1)
+    t0, a0 = _mean_error(load_model("box_uniform"), f, y)
+    base = load_model("box_uniform")
     corrected = with_centre_of_mass(base, load_object("box_corner").com_offset)
-    t0, a0 = _mean_error(base, f, y)
     t1, a1 = _mean_error(corrected, f, y)
     assert a1 < 0.67 * a0 and t1 < t0
-    assert _mean_error(base, f, y) == (t0, a0)
-    with pytest.raises(InvalidArgument, match="not inside the footprint"):
-        with_centre_of_mass(base, (0.2, 0.0))
+    assert _mean_error(base, f, y) == (t0, a0)  # the model it was given is unchanged
+
+
+def test_with_centre_of_mass_moves_a_physics_model_and_checks_its_input():
+    """A physics-only model gets its prior's centre of mass moved by the difference to its own
+    object's; its own centre changes nothing; bad centres and non-models are one-line errors."""
+    from pokeplan.adapt import with_centre_of_mass
+    from pokeplan.errors import InvalidArgumentType
+    from pokeplan.physics import QuasiStaticModel
+
+    spec = load_object("box_uniform")
+    phys = CompositeModel(QuasiStaticModel(spec.contour, ls_scale=1.2, pusher_friction=0.2, com=(0.001, 0.0)), [],
+                          {"object": spec.to_dict()})
+    moved = with_centre_of_mass(phys, (0.01, -0.005))
+    assert np.allclose(moved.prior.params[2:], (0.011, -0.005)) and np.allclose(phys.prior.params[2:], (0.001, 0.0))
+    assert np.allclose(moved.prior.params[:2], (1.2, 0.2))
+    f = spec.features(np.array([[0.2, 0.1, 0.05], [0.6, -0.3, 0.04]]))
+    assert np.allclose(with_centre_of_mass(phys, spec.com_offset).predict(f), phys.predict(f))
+    with pytest.raises(InvalidArgument, match="inside the footprint"):
+        with_centre_of_mass(phys, (0.2, 0.0))
+    with pytest.raises(InvalidArgument, match="two finite numbers"):
+        with_centre_of_mass(phys, (0.01, float("nan")))
+    with pytest.raises(InvalidArgumentType, match="two numbers"):
+        with_centre_of_mass(phys, ("a", "b"))
+    with pytest.raises(InvalidArgumentType, match="forward model"):
+        with_centre_of_mass("box_uniform", (0.0, 0.0))
 
 
 def test_adaptation_options_are_checked():
