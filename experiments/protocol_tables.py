@@ -6,7 +6,8 @@ Usage (from the repository root):
 Each FOLDER is the ``--out`` of a ``pokeplan bench --protocol pushnet`` run (``protocol_rows.jsonl``, its
 gzipped copy, or an older run's ``protocol_rows.json`` list; and ``settings.json``); ``:POLICY,...``
 takes only those policies' rows from it. The table has a column per (folder, policy), per object and
-overall, then one row per task, each cell success % ± std over repeats / steps ± std (n runs), with the
+overall, then one row per task and one per task and centre of mass (the footprint's centre, where a
+uniform prism's model is right, or one of the four random points), each cell success % ± std over repeats / steps ± std (n runs), with the
 paper's own numbers below; every folder's settings and repeat count are listed above the table.
 """
 
@@ -72,6 +73,15 @@ def main():
     for t in tasks:
         out.append(f"| *task {t}* | " + " | ".join(
             cell(next(iter(by_task[(k, t)].values()))["all"]) if by_task[(k, t)] else "—" for k in labels) + " |")
+    # the protocol's first centre of mass is the footprint's centre (where a uniform prism's model is
+    # right); the other four are random points inside, which the model does not know
+    for t in tasks:
+        for name, centred in (("centred COM", True), ("off-centre COM", False)):
+            cells = []
+            for k in labels:
+                part = [r for r in columns[k] if r["task"] == t and (r["com_index"] == 0) == centred]
+                cells.append(cell(next(iter(summarise(part).values()))["all"]) if part else "—")
+            out.append(f"| *task {t}, {name}* | " + " | ".join(cells) + " |")
     out += ["", "The paper (its own simulator, Table I, all objects): "
             + "; ".join(f"{k} {v[0]:.2f} % / {v[1]:.2f} steps" for k, v in PAPER.items()) + "."]
     Path(args.out).write_text("\n".join(out) + "\n")
