@@ -80,14 +80,15 @@ def main():
                          "every plan by default); without it the plans are first solutions")
     ap.add_argument("--out", default="experiments/results/bench_adapt.json")
     args = ap.parse_args()
+    from pokeplan.adapt import ADAPT_METHODS
     from pokeplan.bench import SCENE_QUERIES, make_trials
 
     objects, methods = args.objects.split(","), args.methods.split(",")
+    known = ("none", *ADAPT_METHODS, "oracle")
     for m in methods:
         base, _, rule = m.partition("+")
-        if base not in ("none", "auto", "physics", "last_layer", "oracle") or rule not in ("", "predict"):
-            raise SystemExit(f"--methods: {m!r} is not none, auto, physics, last_layer or oracle with an optional "
-                             "+predict")
+        if base not in known or rule not in ("", "predict"):
+            raise SystemExit(f"--methods: {m!r} is not one of {', '.join(known)} with an optional +predict")
     if args.optimize_iterations is not None and args.optimize_iterations < 1:
         raise SystemExit("--optimize-iterations must be at least 1")
     if args.scene:

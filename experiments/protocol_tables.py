@@ -7,8 +7,9 @@ Each FOLDER is the ``--out`` of a ``pokeplan bench --protocol pushnet`` run (``p
 gzipped copy, or an older run's ``protocol_rows.json`` list; and ``settings.json``); ``:POLICY,...``
 takes only those policies' rows from it. The table has a column per (folder, policy), per object and
 overall, then one row per task and one per task and centre of mass (the footprint's centre, where a
-uniform prism's model is right, or one of the four random points), each cell success % ± std over repeats / steps ± std (n runs), with the
-paper's own numbers below; every folder's settings and repeat count are listed above the table.
+uniform prism's model is right, or one of the four random points), each cell success % ± std over
+repeats / steps ± std (n runs), with the paper's own numbers below; every folder's settings and repeat
+count are listed above the table.
 """
 
 from __future__ import annotations
@@ -63,7 +64,9 @@ def main():
     summaries = {k: summarise(v)[v[0]["policy"]] for k, v in columns.items()}
     objects = sorted({o for s in summaries.values() for o in s["objects"]})
     tasks = sorted({r["task"] for v in columns.values() for r in v})
-    by_task = {(k, t): summarise([r for r in v if r["task"] == t]) for k, v in columns.items() for t in tasks}
+
+    def overall(rows):  # one column's rows (of one policy) as one cell
+        return cell(next(iter(summarise(rows).values()))["all"]) if rows else "—"
     out = ["Push-Net protocol: success within a 5 cm radius and 10°, at most 25 pushes; success % ± std over "
            "repeats / steps of the successful runs ± std (n runs)", "", *notes, "",
            "| object | " + " | ".join(labels) + " |", "| --- |" + " --- |" * len(labels)]
@@ -72,16 +75,14 @@ def main():
     out.append("| **all** | " + " | ".join(cell(summaries[k]["all"]) for k in labels) + " |")
     for t in tasks:
         out.append(f"| *task {t}* | " + " | ".join(
-            cell(next(iter(by_task[(k, t)].values()))["all"]) if by_task[(k, t)] else "—" for k in labels) + " |")
+            overall([r for r in columns[k] if r["task"] == t]) for k in labels) + " |")
     # the protocol's first centre of mass is the footprint's centre (where a uniform prism's model is
     # right); the other four are random points inside, which the model does not know
     for t in tasks:
         for name, centred in (("centred COM", True), ("off-centre COM", False)):
-            cells = []
-            for k in labels:
-                part = [r for r in columns[k] if r["task"] == t and (r["com_index"] == 0) == centred]
-                cells.append(cell(next(iter(summarise(part).values()))["all"]) if part else "—")
-            out.append(f"| *task {t}, {name}* | " + " | ".join(cells) + " |")
+            out.append(f"| *task {t}, {name}* | " + " | ".join(
+                overall([r for r in columns[k] if r["task"] == t and (r["com_index"] == 0) == centred])
+                for k in labels) + " |")
     out += ["", "The paper (its own simulator, Table I, all objects): "
             + "; ".join(f"{k} {v[0]:.2f} % / {v[1]:.2f} steps" for k, v in PAPER.items()) + "."]
     Path(args.out).write_text("\n".join(out) + "\n")
