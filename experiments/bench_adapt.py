@@ -2,8 +2,8 @@
 
 Usage (from the repository root):
     python experiments/bench_adapt.py [--trials 20] [--seed 0] [--workers 2] [--model box_uniform]
-        [--objects box_uniform,box_biased,box_corner] [--methods none,auto,auto+predict] [--scene u_trap] [--risk 0]
-        [--optimize-iterations N]
+        [--objects box_uniform,box_biased,box_corner] [--fresh-centres 0]
+        [--methods none,auto,auto+predict,auto+predict@box_com] [--scene u_trap] [--risk 0] [--optimize-iterations N]
         [--out experiments/results/bench_adapt.json]
 
 Every object in ``--objects`` is simulated in PyBullet and planned for with ``--model`` (a model of
@@ -12,12 +12,16 @@ does not know). Each trial is Push-Net's "both" task (a goal position and orient
 ±10°, at most 25 pushes) from the bench's seeded goals; with ``--scene`` the fixed query of that
 scene instead (60 pushes). For each method (``none``: no adaptation; ``auto``, ``physics``,
 ``last_layer``: :mod:`pokeplan.adapt`; ``oracle``: no adaptation, the model corrected to the simulated
-object's true centre of mass by :func:`pokeplan.adapt.with_centre_of_mass`, the ceiling of physics
-adaptation; a ``+predict`` suffix replans with
-``ExecutionOptions(replan="prediction")``: a deviation keeps the plan while the rest of it, predicted
-from the observed pose by the adapted model, still reaches the goal) the same trials run, and the JSON
-reports per object and method: success rate, pushes and replans per run (mean over all runs), and planning time per
-(re)plan call. ``--optimize-iterations N`` optimises every plan with that budget of extension
+object's true centre of mass by :func:`pokeplan.adapt.with_centre_of_mass`, the ceiling of
+adaptation; a ``+predict`` suffix replans with ``ExecutionOptions(replan="prediction")``: a
+deviation keeps the plan while the rest of it, predicted from the observed pose by the adapted
+model, still reaches the goal; an ``@MODEL`` suffix plans with that model instead of ``--model``,
+e.g. ``auto+predict@box_com``, the model conditioned on the centre of mass, whose ``auto``
+adaptation estimates that centre) the same trials run, and the JSON
+reports per object and method: success rate, pushes and replans per run (mean over all runs), planning
+time per (re)plan call, and the time of each run's first plan (the same query for every method, so it
+compares the planner's cost with each model; the mean per call also depends on how many short replans
+a method makes). ``--optimize-iterations N`` optimises every plan with that budget of extension
 attempts (``pokeplan run`` optimises every plan by default); without it the plans are first solutions.
 """
 
@@ -41,7 +45,9 @@ def run_one(job):
     from pokeplan.execute import ExecutionOptions
 
     obj, model, variant, goal, start, seed, scene, risk, optimize_iterations = job
-    method, _, rule = variant.partition("+")
+    name = obj if isinstance(obj, str) else obj.name
+    method, _, rule = variant.partition("@")[0].partition("+")
+    model = variant.partition("@")[2] or model
     budget = SCENE_PUSH_BUDGET if scene else 25
     if method == "oracle":  # the start model corrected to the simulated object's true centre of mass
         from pokeplan.adapt import with_centre_of_mass
@@ -59,10 +65,27 @@ def run_one(job):
                        plan_tolerance=_planner_tolerance("both", tol), options=opts,
                        planner_options={"risk": risk} if risk else None)
     calls = len(rec.plans)
-    return {"object": obj, "method": variant, "seed": seed, "success": rec.success, "pushes": rec.num_pushes,
+    return {"object": name, "method": variant, "seed": seed, "success": rec.success, "pushes": rec.num_pushes,
             "replans": rec.num_replans, "plan_calls": calls,
             "plan_time_per_call_s": sum(p.planning_time_s for p in rec.plans) / max(calls, 1),
+            "first_plan_time_s": rec.plans[0].planning_time_s if rec.plans else None,
             "adaptation": rec.adaptation}
+
+
+def fresh_boxes(n: int, seed: int) -> list:
+    """``n`` copies of box_uniform named box_freshK, the centre of mass of each drawn uniformly over
+    +-55 % of the footprint's half extents (seeded)."""
+    import dataclasses
+
+    from pokeplan.objects import load_object
+
+    base = load_object("box_uniform")
+    v = base.contour.vertices
+    half = 0.55 * (v.max(axis=0) - v.min(axis=0)) / 2.0  # inside box_com's trained range (+-60 %, jittered)
+    rng = np.random.default_rng([seed, 9107])
+    return [dataclasses.replace(base, name=f"box_fresh{k}", com_offset=tuple(float(c) for c in
+                                                                          rng.uniform(-half, half)))
+            for k in range(n)]
 
 
 def main():
@@ -72,6 +95,10 @@ def main():
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--model", default="box_uniform")
     ap.add_argument("--objects", default="box_uniform,box_biased,box_corner")
+    ap.add_argument("--fresh-centres", type=int, default=0,
+                    help="also simulate this many copies of box_uniform with the centre of mass drawn uniformly "
+                         "over +-55 %% of its half extents (seeded by --seed; inside the range box_com is trained "
+                         "on, none of its training centres)")
     ap.add_argument("--methods", default="none,auto")
     ap.add_argument("--scene", default=None)
     ap.add_argument("--risk", type=float, default=0.0)
@@ -84,11 +111,13 @@ def main():
     from pokeplan.bench import SCENE_QUERIES, make_trials
 
     objects, methods = args.objects.split(","), args.methods.split(",")
+    objects += fresh_boxes(args.fresh_centres, args.seed)
     known = ("none", *ADAPT_METHODS, "oracle")
     for m in methods:
-        base, _, rule = m.partition("+")
+        base, _, rule = m.partition("@")[0].partition("+")
         if base not in known or rule not in ("", "predict"):
-            raise SystemExit(f"--methods: {m!r} is not one of {', '.join(known)} with an optional +predict")
+            raise SystemExit(f"--methods: {m!r} is not one of {', '.join(known)} with an optional +predict "
+                             "and @MODEL")
     if args.optimize_iterations is not None and args.optimize_iterations < 1:
         raise SystemExit("--optimize-iterations must be at least 1")
     if args.scene:
@@ -104,7 +133,7 @@ def main():
     with mp.get_context("spawn").Pool(args.workers) as pool:
         rows = pool.map(run_one, jobs, chunksize=1)
     summary = {}
-    for o in objects:
+    for o in (o if isinstance(o, str) else o.name for o in objects):
         for m in methods:
             rs = [r for r in rows if r["object"] == o and r["method"] == m]
             summary[f"{o}|{m}"] = {
@@ -112,10 +141,14 @@ def main():
                 "pushes_per_run": float(np.mean([r["pushes"] for r in rs])),
                 "replans_per_run": float(np.mean([r["replans"] for r in rs])),
                 "plan_time_per_call_s": float(np.mean([r["plan_time_per_call_s"] for r in rs])),
+                # the first call plans the same query for every method: the planner's cost with each model
+                "first_plan_time_s": float(np.mean([r["first_plan_time_s"] for r in rs if r["first_plan_time_s"]
+                                                    is not None] or [np.nan])),
             }
             s = summary[f"{o}|{m}"]
             print(f"{o:12s} {m:10s} success {s['success_pct']:5.1f}%  pushes {s['pushes_per_run']:5.2f}  "
-                  f"replans {s['replans_per_run']:5.2f}  plan {s['plan_time_per_call_s'] * 1000:6.1f} ms/call",
+                  f"replans {s['replans_per_run']:5.2f}  plan {s['plan_time_per_call_s'] * 1000:6.1f} ms/call, first "
+                  f"{s['first_plan_time_s'] * 1000:6.1f} ms",
                   flush=True)
     save(args.out, {"summary": summary, "rows": rows, "seconds": time.perf_counter() - t0})
 

@@ -50,6 +50,11 @@ def section(path: Path) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _own_rows(stem: str) -> str | None:
+    p = RESULTS / stem / "README_rows.md"
+    return p.read_text() if p.is_file() else None
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--objects", default="box_uniform,box_biased")
@@ -106,7 +111,9 @@ def main():
         "3.0 mm and 0.042 rad (SE(2) 0.024) for the box.",
         f"This file was last written at commit {commit}.",
         "",
-        *(section(p) for p in sorted(models_dir.glob("*.safetensors")) if p.stem not in BASELINE_MODELS),
+        # a model another script makes (box_com: train_com_model.py) keeps the section that script wrote
+        *(_own_rows(p.stem) or section(p) for p in sorted(models_dir.glob("*.safetensors"))
+          if p.stem not in BASELINE_MODELS),
         # the baselines' own models: their sections come from the scripts that made them
         *((RESULTS / name / "README_rows.md").read_text() for name in sorted(BASELINE_MODELS)
           if (models_dir / f"{name}.safetensors").is_file() and (RESULTS / name / "README_rows.md").is_file()),

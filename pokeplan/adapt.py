@@ -28,7 +28,12 @@ to a file):
   the last hidden layer's activations (prior std ``correction_scale``, noise
   ``noise``); it corrects pushes similar, in the network's own features, to
   those executed.
-- ``auto`` (the default): both side by side, and after each push the model
+- ``latent``: for a model conditioned on the centre of mass (:mod:`pokeplan.conditioned`,
+  trained in simulation with the centre moved over a range): the posterior mean of the centre
+  given the window's pushes (uniform prior over the trained range, the model's own held-out
+  errors as the noise), and the same network at that centre. Planning costs what it cost.
+- ``auto`` (the default): ``latent`` for a conditioned model; for the others ``physics`` and
+  ``last_layer`` side by side, and after each push the model
   (the start model, ``physics`` or ``last_layer``) whose one-step-ahead
   predictions of the run's pushes were best so far. Each push is predicted
   before it is learned from, so this choice is made out of sample: an
@@ -54,7 +59,7 @@ from .validate import integer, number
 
 __all__ = ["AdaptOptions", "OnlineAdapter", "ADAPT_METHODS", "with_centre_of_mass"]
 
-ADAPT_METHODS = ("auto", "physics", "last_layer")
+ADAPT_METHODS = ("auto", "physics", "last_layer", "latent")
 
 
 @dataclass(frozen=True)
@@ -111,6 +116,14 @@ class OnlineAdapter:
         self.initial = model
         prior = getattr(model, "prior", None)
         method = self.options.method
+        conditioned = model.kind == "conditioned"
+        if conditioned and method in ("auto", "latent"):
+            method = "latent"
+        elif method == "latent":
+            raise InvalidArgument(f"adapt method 'latent' needs a model conditioned on the centre of mass "
+                                  f"(pokeplan.conditioned), not a {model.kind} model")
+        elif conditioned and method == "physics":
+            raise InvalidArgument("a conditioned model adapts its centre of mass with method 'latent' (or 'auto')")
         if method == "last_layer" and not _networks(model):
             raise InvalidArgument("adapt method 'last_layer' needs a model with networks; a physics model "
                                   "adapts with method 'physics'")
@@ -155,8 +168,19 @@ class OnlineAdapter:
         w = self.options.window
         del self._features[:-w], self._targets[:-w]
         F, Y = np.array(self._features), np.array(self._targets)
-        self.model = self._physics(F, Y) if self.method == "physics" else self._last_layer(F, Y)
+        if self.method == "latent":
+            self.model = self._latent(F, Y)
+        else:
+            self.model = self._physics(F, Y) if self.method == "physics" else self._last_layer(F, Y)
         return self.model
+
+    def _latent(self, F, Y):
+        from .conditioned import com_posterior
+
+        mean, cov = com_posterior(self.initial, F, Y)
+        self.last_info = {"com": [float(v) for v in mean], "com_std": [float(v) for v in np.sqrt(np.diag(cov))],
+                          "start_com": [float(v) for v in self.initial.com]}
+        return self.initial.at(mean, cov)
 
     def _select(self, f, y):
         """Score every candidate's prediction of this push (before learning from it), update them,
@@ -234,7 +258,7 @@ class OnlineAdapter:
             return net.with_output_correction(dw[:-1], dw[-1])
 
         nets = _networks(base)
-        if base.kind == "mlp":
+        if base.kind in ("mlp", "conditioned"):
             return corrected(base, err)
         # every member gets the correction of the ensemble's error (the spread is kept)
         from .composite import CompositeModel
@@ -254,8 +278,11 @@ def with_centre_of_mass(model, com) -> object:
     parameters kept). ``model`` (any kind) is not changed; for its own centre the result predicts
     what it predicts.
 
+    For a model conditioned on the centre of mass (:mod:`pokeplan.conditioned`) it is the same
+    network at ``com``, which must lie in the range it was trained on.
+
     For a known change (a weight put on the object) without pushes; the benchmarks use it as an
-    oracle of physics adaptation (``bench_adapt.py --methods oracle``)."""
+    oracle of adaptation (``bench_adapt.py --methods oracle``)."""
     from .model import is_model
 
     if not is_model(model):
@@ -267,6 +294,8 @@ def with_centre_of_mass(model, com) -> object:
         raise InvalidArgumentType("com must be two numbers (x, y in m)") from None
     if com.shape != (2,) or not np.all(np.isfinite(com)):
         raise InvalidArgument("com must be two finite numbers (x, y in m)")
+    if model.kind == "conditioned":  # the centre is the network's own input
+        return model.at(com)
     spec = model.object_spec
     if not spec:
         raise InvalidArgument("with_centre_of_mass needs a model that says which object (and centre of mass) "
@@ -377,6 +406,6 @@ def _split(dwb):
 
 
 def _networks(model) -> list:
-    if model.kind == "mlp":
+    if model.kind in ("mlp", "conditioned"):
         return [model]
     return list(getattr(model, "members", []))

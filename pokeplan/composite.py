@@ -161,6 +161,9 @@ def fit_model(features, targets, kind: str = "mlp", spec=None, config: ModelConf
     from .errors import InvalidArgument
     from .validate import integer
 
+    if kind == "conditioned":
+        raise InvalidArgument("a conditioned model trains on pushes of several centres of mass: "
+                              "pokeplan.conditioned.fit_conditioned (experiments/train_com_model.py)")
     if kind not in fm.MODEL_KINDS:
         raise InvalidArgument(f"kind must be one of {', '.join(fm.MODEL_KINDS)}, got {kind!r:.30}")
     members = integer(members, "members", 1, 64)

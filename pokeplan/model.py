@@ -351,7 +351,7 @@ class ForwardModel(ModelFacts):
                    {k: v for k, v in meta.items() if k not in ("config", "layers", "format_version", "kind")})
 
 
-MODEL_KINDS = ("mlp", "physics", "residual", "ensemble")
+MODEL_KINDS = ("mlp", "physics", "residual", "ensemble", "conditioned")
 
 
 def write_model_file(path, tensors: dict, meta: dict, inputs=()) -> Path:
@@ -411,6 +411,10 @@ def read_model_file(path):
     try:
         if kind == "mlp":
             return ForwardModel.from_parts(tensors, meta)
+        if kind == "conditioned":
+            from .conditioned import ConditionedModel
+
+            return ConditionedModel.from_parts(tensors, meta)
         from .composite import CompositeModel
 
         return CompositeModel.from_parts(tensors, meta)

@@ -114,8 +114,9 @@ class PlannerOptions:
     std: ``spread_x + spread_y + orientation_weight * spread_theta``, meters), so
     plans prefer pushes the model is sure of; 0 ignores it. It needs the Kayser
     planner (the stock planners score no candidates: refused) and an ensemble or
-    residual model with two or more networks (one network has no spread, so it
-    changes nothing there).
+    residual model with two or more networks, or a model conditioned on the
+    centre of mass (its spread: what the centre's uncertainty changes; one
+    network has no spread, so it changes nothing there).
 
     contact_prior: a :class:`ContactPrior` the candidate contacts are drawn from
     (e.g. Hermans et al.'s predicted push stability); None draws them uniformly
@@ -222,7 +223,7 @@ class SearchProblem:
         self.goal_pose = np.asarray(goal.pose, float)
         self.perimeter = spec.contour.perimeter
         self._spread_weights = np.array([1.0, 1.0, options.orientation_weight]) * options.risk
-        self.uses_risk = options.risk > 0 and len(getattr(model, "members", ())) > 1
+        self.uses_risk = options.risk > 0 and (len(getattr(model, "members", ())) > 1 or model.kind == "conditioned")
         self.start_touching = start_may_touch and not checker.pose_valid(self.start)
         if previous_push is None:
             self.incoming_control = np.array([np.nan, 0.0, 0.0])

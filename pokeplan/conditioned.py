@@ -1,0 +1,306 @@
+"""A forward model conditioned on the object's centre of mass, and its estimate from executed pushes.
+
+A model trained on one object predicts pushes of that object; the same box with its centre of
+mass elsewhere (a weight inside, a real object nobody weighed) is, to the model, another object.
+A :class:`ConditionedModel` is one network with two more inputs, the centre of mass (x, y in m,
+object frame, from the footprint's centre, as ``ObjectSpec.com_offset``), trained in simulation
+on the object with its centre moved over a range (``experiments/train_com_model.py``,
+:func:`fit_conditioned`). Min-max normalisation covers the two new inputs like the others.
+
+At a fixed centre it *is* an ordinary network of the five push features: the centre's two
+inputs fold into the first layer's bias, so :class:`ConditionedModel` is a
+:class:`pokeplan.model.ForwardModel` at the centre it currently assumes (``com``; the training
+object's own centre unless told), planning with it costs what planning with any network costs,
+and :meth:`ConditionedModel.at` gives the same network at another centre.
+
+:func:`com_posterior` estimates the centre from executed pushes (features F (n, 5), observed
+displacements Y (n, 3), object frame before the push, m and rad): a uniform prior over the
+trained range, and independent Gaussian errors per component whose standard deviations come
+from the model's own held-out errors (for a Gaussian, the mean absolute error of one component
+is sigma * sqrt(2 / pi), the mean length of a 2-D error sigma * sqrt(pi / 2)), evaluated on a
+grid over the range. It returns the posterior mean and covariance; the online adaptation
+(:mod:`pokeplan.adapt`, method ``latent``) plans with the network at the posterior mean. One
+push constrains the centre mostly across its line of push, so the mean moves only as far as
+the pushes so far say, instead of jumping to one point of a ridge.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import se2
+from .errors import InvalidArgument, InvalidArgumentType
+from .model import (FORMAT_VERSION, ForwardModel, Metrics, ModelConfig, ModelError, _as_float_arrays, _train_network,
+                    check_training_data, data_hash, encode_features, split_indices, write_model_file)
+from .validate import integer, seed as validate_seed
+
+__all__ = ["ConditionedModel", "ConditionedFit", "fit_conditioned", "com_posterior"]
+
+LATENT = ("com_x", "com_y")
+GRID = 41  # points per axis of the posterior grid
+
+
+class ConditionedModel(ForwardModel):
+    """A network of the push features and the centre of mass, at the centre ``com`` it assumes.
+
+    Attributes (beyond :class:`pokeplan.model.ForwardModel`'s, which describe the network at ``com``):
+        full_weights: the layers of the whole network, its first layer taking 8 inputs (the 6
+            encoded push features, then com_x and com_y).
+        full_in_low, full_in_high: (8,) min-max bounds of those inputs.
+        com_range: (2, 2) ``[[x_low, x_high], [y_low, y_high]]`` (m), the centres it was trained on.
+        com: (2,) the centre of mass this copy assumes (m, object frame).
+        com_cov: (2, 2) how uncertain that centre is (m^2): by default the covariance of a uniform
+            distribution over ``com_range``; the online estimate sets its posterior's. It gives
+            :meth:`predict_with_uncertainty` its spread, so ``--risk`` plans prefer pushes whose
+            outcome the unknown centre changes least.
+    """
+
+    kind = "conditioned"
+
+    def __init__(self, full_weights, in_low, in_high, out_mean, out_scale, config: ModelConfig, meta: dict,
+                 com_range, com=None, com_cov=None):
+        self.full_weights = [(np.asarray(w, np.float32), np.asarray(b, np.float32)) for w, b in full_weights]
+        self.full_in_low = np.asarray(in_low, float)
+        self.full_in_high = np.asarray(in_high, float)
+        self.com_range = np.asarray(com_range, float)
+        widths = [8, *config.hidden, 3]
+        if len(self.full_weights) != len(widths) - 1 or self.full_weights[0][0].shape != (widths[1], 8):
+            raise ModelError(f"a conditioned model's first layer takes 8 inputs and it has {len(widths) - 1} layers; "
+                             f"got {len(self.full_weights)} layers, the first of shape {self.full_weights[0][0].shape}")
+        if self.full_in_low.shape != (8,) or self.full_in_high.shape != (8,):
+            raise ModelError("a conditioned model's input bounds must have 8 values")
+        if self.com_range.shape != (2, 2) or not np.all(np.isfinite(self.com_range)) \
+                or np.any(self.com_range[:, 1] < self.com_range[:, 0]):
+            raise ModelError("a conditioned model's com_range must be [[x_low, x_high], [y_low, y_high]] (m)")
+        if com is None:
+            own = (meta.get("object") or {}).get("com_offset", (0.0, 0.0))
+            com = np.clip(np.asarray(own, float), self.com_range[:, 0], self.com_range[:, 1])
+        self.com = self._checked_com(com)
+        if com_cov is None:
+            com_cov = np.diag((self.com_range[:, 1] - self.com_range[:, 0]) ** 2 / 12.0)
+        self.com_cov = np.asarray(com_cov, float)
+        if self.com_cov.shape != (2, 2) or not np.all(np.isfinite(self.com_cov)):
+            raise InvalidArgument("com_cov must be a finite 2 x 2 covariance (m^2)")
+        w0, b0 = self.full_weights[0]
+        span = self._span()
+        u = 2.0 * (self.com - self.full_in_low[6:]) / span[6:] - 1.0
+        folded = (w0[:, :6], (b0.astype(float) + w0[:, 6:].astype(float) @ u).astype(np.float32))
+        super().__init__([folded, *self.full_weights[1:]], self.full_in_low[:6], self.full_in_high[:6], out_mean,
+                         out_scale, config, meta)
+
+    def _span(self):
+        s = self.full_in_high - self.full_in_low
+        return np.where(s > 1e-12, s, 1.0)
+
+    def _checked_com(self, com) -> np.ndarray:
+        try:
+            c = np.asarray(com, float).reshape(-1)
+        except (TypeError, ValueError):
+            raise InvalidArgumentType("com must be two numbers (x, y in m)") from None
+        if c.shape != (2,) or not np.all(np.isfinite(c)):
+            raise InvalidArgument("com must be two finite numbers (x, y in m)")
+        lo, hi = self.com_range[:, 0] - 1e-6, self.com_range[:, 1] + 1e-6
+        if np.any(c < lo) or np.any(c > hi):
+            r = self.com_range
+            raise InvalidArgument(f"the centre of mass ({c[0]:.4f}, {c[1]:.4f}) m is outside the range the model was "
+                                  f"trained on (x {r[0, 0]:.4f}..{r[0, 1]:.4f}, y {r[1, 0]:.4f}..{r[1, 1]:.4f} m)")
+        return c
+
+    def at(self, com, cov=None) -> "ConditionedModel":
+        """The same network assuming the centre of mass ``com`` (x, y in m, object frame), known to
+        covariance ``cov`` (2, 2) (m^2; None: zero); this one is unchanged."""
+        return ConditionedModel(self.full_weights, self.full_in_low, self.full_in_high, self.out_mean,
+                                self.out_scale, self.config, self.meta, self.com_range, com,
+                                np.zeros((2, 2)) if cov is None else cov)
+
+    def predict_with_uncertainty(self, features) -> tuple[np.ndarray, np.ndarray]:
+        """(mean (N, 3), spread (N, 3)): the prediction at ``com`` and its first-order std under the
+        centre's covariance ``com_cov`` (the changes when the centre moves by one std along each of
+        the covariance's two principal axes, added in quadrature)."""
+        mean = self.predict(features)
+        vals, vecs = np.linalg.eigh(0.5 * (self.com_cov + self.com_cov.T))
+        steps = (vecs * np.sqrt(np.clip(vals, 0.0, None))).T  # (2, 2): one row per principal axis
+        if not np.any(steps):
+            return mean, np.zeros_like(mean)
+        moved = self.predict_grid(features, self.com + steps)  # (2, N, 3)
+        d = moved - mean[None]
+        d[..., 2] = se2.wrap_angle(d[..., 2])
+        return mean, np.sqrt(np.sum(d ** 2, axis=0))
+
+    def describe(self) -> str:
+        return (f"conditioned: network {'x'.join(map(str, self.config.hidden))} {self.config.activation} of the "
+                f"push and the centre of mass, at ({self.com[0]:+.4f}, {self.com[1]:+.4f}) m")
+
+    def predict_grid(self, features, coms) -> np.ndarray:
+        """Displacements (G, N, 3) of the pushes ``features`` (N, 5) for each centre of ``coms`` (G, 2) (m)."""
+        from .validate import push_features
+
+        f = push_features(features)
+        c = np.asarray(coms, float).reshape(-1, 2)
+        lo, span = self.full_in_low, self._span()
+        u_push = 2.0 * (encode_features(f) - lo[:6]) / span[:6] - 1.0  # (N, 6)
+        u_com = 2.0 * (c - lo[6:]) / span[6:] - 1.0  # (G, 2)
+        w0, b0 = (a.astype(float) for a in self.full_weights[0])
+        h = (u_push @ w0[:, :6].T)[None] + (u_com @ w0[:, 6:].T + b0)[:, None]  # (G, N, H)
+        h = self._act(h)
+        rest = self.full_weights[1:]
+        for i, (w, b) in enumerate(rest):
+            h = h @ w.astype(float).T + b.astype(float)
+            if i < len(rest) - 1:
+                h = self._act(h)
+        return h * self.out_scale + self.out_mean
+
+    def predict_at(self, features, coms) -> np.ndarray:
+        """Displacements (N, 3) of the pushes ``features`` (N, 5), push k at the centre ``coms[k]`` (N, 2) (m)."""
+        c = np.asarray(coms, float).reshape(-1, 2)
+        f = np.asarray(features, float).reshape(-1, 5)
+        if len(c) != len(f):
+            raise InvalidArgument(f"coms must have one row per push, got {len(c)} for {len(f)}")
+        return _predict_rows(self, f, c)
+
+    def noise(self) -> np.ndarray:
+        """(3,) standard deviations (m, m, rad) of one push's error, from the held-out mean errors."""
+        m = self.meta.get("test_metrics") or {}
+        t, a = m.get("translation_error_m"), m.get("angle_error_rad")
+        if not (isinstance(t, (int, float)) and isinstance(a, (int, float)) and t > 0 and a > 0):
+            raise ModelError("the conditioned model has no held-out errors (test_metrics) to set its noise from")
+        s_t = t / math.sqrt(math.pi / 2)  # mean length of a 2-D Gaussian error is sigma * sqrt(pi / 2)
+        s_a = a * math.sqrt(math.pi / 2)  # mean |error| of a 1-D Gaussian is sigma * sqrt(2 / pi)
+        return np.array([s_t, s_t, s_a])
+
+    # --- files -----------------------------------------------------------------------------------
+    def save(self, path, inputs=()) -> "Path":  # noqa: F821
+        """Write the whole network (8 inputs), its range and the centre it assumes, atomically."""
+        tensors = {}
+        for i, (w, b) in enumerate(self.full_weights):
+            tensors[f"layer{i}.weight"] = np.ascontiguousarray(w)
+            tensors[f"layer{i}.bias"] = np.ascontiguousarray(b)
+        for key in ("full_in_low", "full_in_high"):
+            tensors[key[5:]] = getattr(self, key).astype(np.float64)
+        tensors["out_mean"], tensors["out_scale"] = self.out_mean.astype(np.float64), self.out_scale.astype(np.float64)
+        tensors["com_range"] = self.com_range.astype(np.float64)
+        meta = dict(self.meta, format_version=FORMAT_VERSION, kind=self.kind, config=self.config.to_dict(),
+                    layers=len(self.full_weights), latent=list(LATENT), com=[float(v) for v in self.com],
+                    com_cov=self.com_cov.tolist())
+        return write_model_file(path, tensors, meta, inputs)
+
+    @classmethod
+    def from_parts(cls, tensors: dict, meta: dict, prefix: str = "") -> "ConditionedModel":
+        """A conditioned model from a file's tensors and metadata (``config``, ``layers``, ``com``)."""
+        cfg = meta["config"]
+        if not isinstance(cfg, dict) or not isinstance(cfg.get("hidden"), list):
+            raise TypeError("config must be an object with a list 'hidden'")
+        config = ModelConfig(**{**cfg, "hidden": tuple(cfg["hidden"])})
+        layers = meta["layers"]
+        if isinstance(layers, bool) or not isinstance(layers, int) or not 1 <= layers <= 16:
+            raise ValueError(f"'layers' is {layers!r:.20}")
+        weights = [(tensors[f"layer{i}.weight"], tensors[f"layer{i}.bias"]) for i in range(layers)]
+        rest = {k: v for k, v in meta.items() if k not in ("config", "layers", "format_version", "kind", "com",
+                                                           "com_cov", "latent")}
+        return cls(weights, tensors["in_low"], tensors["in_high"], tensors["out_mean"], tensors["out_scale"], config,
+                   rest, tensors["com_range"], meta.get("com"), meta.get("com_cov"))
+
+
+def _predict_rows(model: ConditionedModel, f, c) -> np.ndarray:
+    """Push k at centre c[k], in one pass."""
+    lo, span = model.full_in_low, model._span()
+    x = np.column_stack([encode_features(f), c])
+    h = 2.0 * (x - lo) / span - 1.0
+    for i, (w, b) in enumerate(model.full_weights):
+        h = h @ w.astype(float).T + b.astype(float)
+        if i < len(model.full_weights) - 1:
+            h = model._act(h)
+    return h * model.out_scale + model.out_mean
+
+
+@dataclass
+class ConditionedFit:
+    """A trained conditioned model, its curves and its held-out metrics (test split of all centres)."""
+
+    model: ConditionedModel
+    train_loss: list[float]
+    val_loss: list[float]
+    best_epoch: int
+    test: Metrics
+    seconds: float
+    test_indices: np.ndarray = field(repr=False)
+
+
+def fit_conditioned(features, coms, targets, config: ModelConfig | None = None, seed: int = 0,
+                    object_spec: dict | None = None, progress=None) -> ConditionedFit:
+    """Train a :class:`ConditionedModel` on pushes of one footprint explored with its centre of
+    mass at ``coms`` (N, 2) (m, object frame; one row per push), features (N, 5), displacements
+    (N, 3). The split (70/15/15 by ``seed``), Adam, the SE(2) loss and early stopping are those of
+    :func:`pokeplan.model.fit`; the trained range of centres is the range of ``coms``."""
+    config = config or ModelConfig()
+    if not isinstance(config, ModelConfig):
+        raise InvalidArgumentType(f"config must be a ModelConfig, got {type(config).__name__}")
+    config.check_trainable()
+    seed = validate_seed(seed)
+    features, coms, targets = _as_float_arrays(features, coms, targets)
+    check_training_data(features, targets)
+    if coms.shape != (len(features), 2) or not np.all(np.isfinite(coms)):
+        raise InvalidArgument(f"coms must be finite numbers of shape ({len(features)}, 2), got {coms.shape}")
+    integer(len(np.unique(coms, axis=0)), "distinct centres of mass", 2, 10 ** 9)
+    import torch
+
+    t0 = time.perf_counter()
+    tr, va, te = split_indices(len(features), seed)
+    x = np.column_stack([encode_features(features), coms])
+    lo, hi = x[tr].min(axis=0), x[tr].max(axis=0)
+    span = np.where(hi - lo > 1e-12, hi - lo, 1.0)
+    xn = 2.0 * (x - lo) / span - 1.0
+    mean, scale = targets[tr].mean(axis=0), targets[tr].std(axis=0)
+    scale = np.where(scale > 1e-12, scale, 1.0)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        weights, c_tr, c_va, best_epoch, best = _train_network(xn[tr], targets[tr], xn[va], targets[va], mean, scale,
+                                                               config, seed, progress)
+    finally:
+        torch.set_num_threads(threads)
+    meta = {"object": object_spec or {}, "data_hash": data_hash(np.column_stack([features, coms]), targets),
+            "num_samples": int(len(features)), "num_centres": int(len(np.unique(coms, axis=0))),
+            "split": {"seed": seed, "train": len(tr), "validation": len(va), "test": len(te)},
+            "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "best_epoch": best_epoch,
+            "best_validation_loss": best}
+    com_range = np.column_stack([lo[6:], hi[6:]])
+    model = ConditionedModel(weights, lo, hi, mean, scale, config, meta, com_range)
+    test = Metrics.of(model.predict_at(features[te], coms[te]), targets[te], config.eta)
+    model.meta["test_metrics"] = test.to_dict()
+    model = model.at(model.com, model.com_cov)  # the metadata now holds the test metrics
+    return ConditionedFit(model, c_tr, c_va, best_epoch, test, time.perf_counter() - t0, te)
+
+
+def com_posterior(model: ConditionedModel, features, observed, noise=None, grid: int = GRID):
+    """Posterior mean (2,) and covariance (2, 2) of the centre of mass (m, object frame) given
+    executed pushes ``features`` (n, 5) and their observed displacements ``observed`` (n, 3);
+    uniform prior over ``model.com_range``, Gaussian errors of std ``noise`` (3,) (m, m, rad;
+    default :meth:`ConditionedModel.noise`), on a ``grid`` x ``grid`` lattice."""
+    if not isinstance(model, ConditionedModel):
+        raise InvalidArgumentType(f"com_posterior needs a ConditionedModel, got {type(model).__name__}")
+    grid = integer(grid, "grid", 3, 201)
+    r = model.com_range
+    gx, gy = np.meshgrid(np.linspace(r[0, 0], r[0, 1], grid), np.linspace(r[1, 0], r[1, 1], grid), indexing="ij")
+    coms = np.column_stack([gx.ravel(), gy.ravel()])
+    F = np.asarray(features, float).reshape(-1, 5)
+    Y = np.asarray(observed, float).reshape(-1, 3)
+    if len(F) != len(Y):
+        raise InvalidArgument(f"features and observed must have the same rows, got {len(F)} and {len(Y)}")
+    if len(F) == 0:
+        w = np.full(len(coms), 1.0 / len(coms))
+    else:
+        sigma = model.noise() if noise is None else np.asarray(noise, float).reshape(3)
+        e = model.predict_grid(F, coms) - Y[None]  # (G, n, 3)
+        e[..., 2] = se2.wrap_angle(e[..., 2])
+        log_lik = -0.5 * np.sum((e / sigma) ** 2, axis=(1, 2))
+        w = np.exp(log_lik - log_lik.max())
+        w /= w.sum()
+    mean = w @ coms
+    d = coms - mean
+    cov = (w[:, None] * d).T @ d
+    return mean, cov

@@ -1,0 +1,152 @@
+"""Models conditioned on the centre of mass: the network, its file, the posterior and online adaptation."""
+
+import numpy as np
+import pytest
+
+from pokeplan.adapt import AdaptOptions, OnlineAdapter, with_centre_of_mass
+from pokeplan.composite import fit_model
+from pokeplan.conditioned import ConditionedModel, com_posterior, fit_conditioned
+from pokeplan.errors import InvalidArgument
+from pokeplan.model import ForwardModel, ModelConfig, load_model
+from pokeplan.objects import load_object
+from pokeplan.physics import QuasiStaticModel
+
+CENTRES = [(-0.02, -0.01), (-0.02, 0.01), (0.0, 0.0), (0.02, -0.01), (0.02, 0.01), (0.0, 0.012), (0.01, -0.012)]
+
+
+@pytest.fixture(scope="module")
+def small():
+    """A small conditioned model trained on the quasi-static model's pushes of the box at seven centres."""
+    spec = load_object("box_uniform")
+    rng = np.random.default_rng(0)
+    f, c, y = [], [], []
+    for com in CENTRES:
+        controls = np.column_stack([rng.uniform(0, 1, 300), rng.uniform(-0.45, 0.45, 300), rng.uniform(0.01, 0.08, 300)])
+        feats = spec.features(controls)
+        f.append(feats)
+        y.append(QuasiStaticModel(spec.contour, com=com).predict(feats))
+        c.append(np.tile(com, (300, 1)))
+    config = ModelConfig(hidden=(48,), max_epochs=150, patience=30)
+    fit = fit_conditioned(np.concatenate(f), np.concatenate(c), np.concatenate(y), config, seed=0,
+                          object_spec=spec.to_dict())
+    return spec, fit
+
+
+def _controls(rng, n):
+    return np.column_stack([rng.uniform(0, 1, n), rng.uniform(-0.4, 0.4, n), rng.uniform(0.02, 0.06, n)])
+
+
+def test_a_conditioned_model_is_a_network_at_its_centre(small, tmp_path):
+    """At a fixed centre the model predicts what the whole network predicts with that centre as
+    input; ``at`` moves it without changing the original; the file round-trips with its centre."""
+    spec, fit = small
+    model = fit.model
+    assert isinstance(model, ForwardModel) and model.kind == "conditioned"
+    assert np.allclose(model.com, spec.com_offset) and np.allclose(model.com_range, [[-0.02, 0.02], [-0.012, 0.012]])
+    f = spec.features(_controls(np.random.default_rng(1), 20))
+    moved = model.at((0.015, -0.008))
+    assert np.allclose(moved.predict(f), model.predict_at(f, np.tile((0.015, -0.008), (20, 1))), atol=1e-5)
+    assert np.allclose(model.predict(f), model.predict_at(f, np.zeros((20, 2))), atol=1e-5)
+    assert not np.allclose(moved.predict(f), model.predict(f), atol=1e-4)  # the centre matters
+    grid = model.predict_grid(f, [(0.0, 0.0), (0.015, -0.008)])
+    assert grid.shape == (2, 20, 3) and np.allclose(grid[1], moved.predict(f), atol=1e-5)
+    path = moved.save(tmp_path / "com.safetensors")
+    back = load_model(path)
+    assert isinstance(back, ConditionedModel) and np.allclose(back.com, (0.015, -0.008))
+    assert np.array_equal(back.predict(f), moved.predict(f)) and back.describe().startswith("conditioned")
+    assert fit.test.n == len(fit.test_indices)  # the test split of all centres was scored
+
+
+def test_the_network_learned_what_the_centre_changes(small):
+    """Pushes of the quasi-static box with its centre at (0.02, 0.01): the model told that centre
+    predicts them better, in angle by half, than told the mirrored centre (-0.02, -0.01)."""
+    spec, fit = small
+    f = spec.features(_controls(np.random.default_rng(4), 200))
+    y = QuasiStaticModel(spec.contour, com=(0.02, 0.01)).predict(f)
+    right = np.mean(np.abs(fit.model.at((0.02, 0.01)).predict(f) - y)[:, 2])
+    wrong = np.mean(np.abs(fit.model.at((-0.02, -0.01)).predict(f) - y)[:, 2])
+    assert right < 0.5 * wrong
+
+
+def test_the_planner_plans_with_a_conditioned_model(small):
+    from pokeplan.planner import Planner
+
+    spec, fit = small
+    plan = Planner(fit.model.at((0.01, 0.005))).plan((0.0, 0.0, 0.0), (0.12, 0.05, 0.5), time_limit=5.0, seed=0)
+    assert plan.status == "exact" and plan.num_pushes >= 1
+
+
+def test_bad_centres_and_kinds_are_clear_errors(small):
+    spec, fit = small
+    with pytest.raises(InvalidArgument, match="outside the range"):
+        fit.model.at((0.05, 0.0))
+    with pytest.raises(InvalidArgument, match="two finite numbers"):
+        fit.model.at((0.0, float("nan")))
+    with pytest.raises(InvalidArgument, match="centres of mass"):
+        fit_conditioned(np.zeros((60, 5)) + 0.01, np.zeros((60, 2)), np.zeros((60, 3)))
+    with pytest.raises(InvalidArgument, match="fit_conditioned"):
+        fit_model(np.zeros((60, 5)), np.zeros((60, 3)), "conditioned", spec)
+    with pytest.raises(InvalidArgument, match="conditioned on the centre of mass"):
+        OnlineAdapter(load_model("box_uniform"), AdaptOptions(method="latent"))
+    with pytest.raises(InvalidArgument, match="latent"):
+        OnlineAdapter(fit.model, AdaptOptions(method="physics"))
+
+
+def test_the_posterior_finds_a_centre_from_the_models_own_pushes(small):
+    """Pushes predicted by the model at a known centre, with noise of its own size: the posterior
+    mean lies near that centre and its spread shrinks with more pushes; without pushes it is the
+    middle of the range."""
+    spec, fit = small
+    model = fit.model
+    rng = np.random.default_rng(2)
+    true = np.array([-0.013, 0.007])
+    f = spec.features(_controls(rng, 30))
+    y = model.predict_at(f, np.tile(true, (30, 1))) + rng.normal(0, 1, (30, 3)) * model.noise()
+    mean3, cov3 = com_posterior(model, f[:3], y[:3])
+    mean30, cov30 = com_posterior(model, f, y)
+    assert np.linalg.norm(mean30 - true) < 0.004
+    assert np.trace(cov30) < np.trace(cov3)
+    mean0, _ = com_posterior(model, f[:0], y[:0])
+    assert np.allclose(mean0, model.com_range.mean(axis=1))
+
+
+def test_with_centre_of_mass_of_a_conditioned_model_is_the_network_at_that_centre(small):
+    spec, fit = small
+    f = spec.features(_controls(np.random.default_rng(3), 5))
+    assert np.array_equal(with_centre_of_mass(fit.model, (0.01, 0.0)).predict(f), fit.model.at((0.01, 0.0)).predict(f))
+
+
+def test_latent_adaptation_finds_box_corners_centre_in_pybullet():
+    """The shipped box_com model (trained with the box's centre of mass moved over a range, none of
+    them box_corner's) adapting to 12 executed pushes of box_corner in real PyBullet: its centre
+    moves to within 6 mm of box_corner's, and 12 fresh pushes are predicted better than by the model
+    at its start centre and better than by the uniform box's own network, in angle by a third at least."""
+    from test_learning import _executed_pushes, _mean_error
+
+    model = load_model("box_com")
+    f, y = _executed_pushes("box_corner", 24, seed=0)
+    adapter = OnlineAdapter(model, AdaptOptions())  # auto: latent for a conditioned model
+    for i in range(12):
+        adapted = adapter.update(f[i], y[i])
+    info = adapter.summary()
+    assert info["method"] == "latent" and info["updates"] == 12
+    assert np.linalg.norm(np.array(info["com"]) - load_object("box_corner").com_offset) < 0.006
+    t0, a0 = _mean_error(model, f[12:], y[12:])
+    t1, a1 = _mean_error(adapted, f[12:], y[12:])
+    tu, au = _mean_error(load_model("box_uniform"), f[12:], y[12:])
+    assert a1 < 0.67 * a0 and t1 < t0 and a1 < 0.67 * au and t1 < tu
+
+
+def test_the_spread_comes_from_the_uncertain_centre(small, tmp_path):
+    """The start model (the centre uniform over the range) has a spread; a known centre has none; a
+    smaller covariance gives a smaller spread; the covariance round-trips through the file."""
+    spec, fit = small
+    f = spec.features(_controls(np.random.default_rng(5), 30))
+    mean, spread = fit.model.predict_with_uncertainty(f)
+    assert np.array_equal(mean, fit.model.predict(f)) and np.all(spread[:, 2] > 0)
+    known = fit.model.at((0.01, 0.0))
+    assert not np.any(known.predict_with_uncertainty(f)[1])
+    narrow = fit.model.at((0.0, 0.0), fit.model.com_cov / 16)
+    assert np.mean(narrow.predict_with_uncertainty(f)[1]) < 0.5 * np.mean(spread)
+    back = load_model(narrow.save(tmp_path / "narrow.safetensors"))
+    assert np.allclose(back.com_cov, narrow.com_cov)
