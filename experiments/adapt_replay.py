@@ -2,7 +2,7 @@
 
 Usage (from the repository root):
     python experiments/adapt_replay.py [--trials 30] [--seed 0] [--workers 1] [--model box_uniform]
-        [--objects box_biased,box_corner] [--out experiments/results/adapt_replay.json]
+        [--objects box_biased,box_corner] [--conditioned box_com] [--out experiments/results/adapt_replay.json]
 
 First, closed-loop runs: each object in ``--objects`` is simulated in PyBullet and planned for with
 ``--model`` (the bench's seeded "both" goals, ``physics`` adaptation, replanning by prediction), and
@@ -16,7 +16,10 @@ sees):
   about what is left of a planned push's error once the centre of mass is known;
 - ``oracle``: the start model corrected to the object's true centre of mass
   (:func:`pokeplan.adapt.with_centre_of_mass`): what physics adaptation reaches once it knows it;
-- ``own``: the object's own shipped model, where there is one (models/OBJECT.safetensors).
+- ``own``: the object's own shipped model, where there is one (models/OBJECT.safetensors);
+- with ``--conditioned MODEL`` (a model conditioned on the centre of mass, :mod:`pokeplan.conditioned`):
+  ``com_start`` (that model at its start centre), ``com_latent`` (its default adaptation, the posterior
+  mean of the centre) and ``com_oracle`` (that model at the object's true centre).
 
 The JSON gives, per object and predictor, the mean translation error (mm) and angle error (rad) of
 push k = 0, 1, 2, 3 and of the pushes after (k >= 4), over all runs.
@@ -57,7 +60,7 @@ def run_one(job):
     return {"object": obj, "seed": seed, "reason": rec.reason, "controls": controls, "displacements": disps}
 
 
-def replay(rows, model_name: str, obj: str) -> dict:
+def replay(rows, model_name: str, obj: str, conditioned: str | None = None) -> dict:
     from pokeplan.adapt import AdaptOptions, OnlineAdapter, with_centre_of_mass
     from pokeplan.model import load_model, se2_errors, shipped_model_names
     from pokeplan.objects import ObjectSpec, load_object
@@ -67,13 +70,17 @@ def replay(rows, model_name: str, obj: str) -> dict:
     fixed = {"start": start, "oracle": with_centre_of_mass(start, load_object(obj).com_offset)}
     if obj in shipped_model_names():
         fixed["own"] = load_model(obj)
-    adapting = {"auto": AdaptOptions(), "physics": AdaptOptions(method="physics"),
-                "physics_noise7": AdaptOptions(method="physics", noise=(0.007, 0.09))}
+    adapting = {"auto": (start, AdaptOptions()), "physics": (start, AdaptOptions(method="physics")),
+                "physics_noise7": (start, AdaptOptions(method="physics", noise=(0.007, 0.09)))}
+    if conditioned:
+        cm = load_model(conditioned)
+        fixed["com_start"], fixed["com_oracle"] = cm, with_centre_of_mass(cm, load_object(obj).com_offset)
+        adapting["com_latent"] = (cm, AdaptOptions())
     errors = {name: [[] for _ in range(STEPS)] for name in [*fixed, *adapting]}
     for r in rows:
         f = spec.features(np.array(r["controls"]).reshape(-1, 3))
         y = np.array(r["displacements"]).reshape(-1, 3)
-        adapters = {name: OnlineAdapter(start, o) for name, o in adapting.items()}
+        adapters = {name: OnlineAdapter(m, o) for name, (m, o) in adapting.items()}
         for k in range(len(f)):
             models = {**fixed, **{n: a.model for n, a in adapters.items()}}
             for name, m in models.items():
@@ -96,6 +103,7 @@ def main():
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--model", default="box_uniform")
     ap.add_argument("--objects", default="box_biased,box_corner")
+    ap.add_argument("--conditioned", default=None, help="also replay through this centre-of-mass-conditioned model")
     ap.add_argument("--out", default="experiments/results/adapt_replay.json")
     args = ap.parse_args()
     if args.trials < 1 or args.workers < 1:
@@ -111,6 +119,8 @@ def main():
             raise SystemExit(f"--model: {args.model} does not say which object it was trained for")
         for o in objects:
             load_object(o)
+        if args.conditioned and load_model(args.conditioned).kind != "conditioned":
+            raise SystemExit(f"--conditioned: {args.conditioned} is not conditioned on the centre of mass")
     except PokeplanError as exc:
         raise SystemExit(f"error: {exc}") from None
     trials = make_trials(["both"], ["box_uniform"], args.trials, seed=args.seed)
@@ -120,7 +130,7 @@ def main():
         rows = pool.map(run_one, jobs, chunksize=1)
     result = {}
     for o in objects:
-        result[o] = replay([r for r in rows if r["object"] == o], args.model, o)
+        result[o] = replay([r for r in rows if r["object"] == o], args.model, o, args.conditioned)
         print(o)
         for name, per_k in result[o].items():
             print(f"  {name:15s}", "  ".join(f"{p['push']}: {p['translation_mm']:5.2f} mm / {p['angle_rad']:.3f}"

@@ -2,22 +2,25 @@
 
 Usage (from the repository root; about 15 minutes on 2 cores with the defaults):
     python experiments/train_com_model.py [--base box_uniform] [--name box_com] [--centres 8x6]
-        [--samples-per-centre 625] [--range 0.6] [--seed 0] [--data-dir data/box_com] [--models-dir models]
+        [--samples-per-centre 1250] [--range 0.6] [--hidden 64x64,128x128,100x100x100] [--seed 0] [--data-dir data/box_com] [--models-dir models]
 
 The object ``--base`` is explored in PyBullet with its centre of mass moved to each of the
 ``--centres`` points (a stratified random grid over ``±range`` of the footprint's half extents in x
 and y: one uniform point per cell, seeded), ``--samples-per-centre`` pushes each (2 workers), one
 dataset per centre in ``--data-dir`` (reused if it holds enough). One network is then trained on
 all of them with the centre of mass as two more inputs
-(:func:`pokeplan.conditioned.fit_conditioned`, the base model's configuration); its held-out
-error is scored on the test split of every centre's pushes, and at the centres with the base
-object's own model for comparison. No benchmark object's centre is one of the training centres.
+(:func:`pokeplan.conditioned.fit_conditioned`, the base model's training settings) for each
+architecture in ``--hidden``, two at a time; the smallest one whose validation loss is within 1 % of
+the lowest ships (the planner evaluates it thousands of times per plan). Its
+held-out error is scored on the test split of every centre's pushes, and the same pushes with the
+base object's own model for comparison. No benchmark object's centre is one of the training centres.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import multiprocessing as mp
 import sys
 from pathlib import Path
 
@@ -49,7 +52,9 @@ def readme_rows(name: str, model, base_metrics, base: str) -> str:
     return "\n".join([
         f"### {name}", "",
         f"`{name}.safetensors`: a network of the push and the centre of mass ({'x'.join(map(str, cfg.hidden))} "
-        f"{cfg.activation}, {base}'s configuration), trained on {m['num_samples']} pushes of {base} with its "
+        f"{cfg.activation}, the smallest within 1 % of the lowest validation loss of "
+        f"{', '.join('x'.join(map(str, c['hidden'])) for c in m.get('candidates', [])) or 'one'}; {base}'s "
+        f"training settings), trained on {m['num_samples']} pushes of {base} with its "
         f"centre of mass at {m['num_centres']} points over x {r[0, 0] * 100:+.2f}..{r[0, 1] * 100:+.2f} cm, "
         f"y {r[1, 0] * 100:+.2f}..{r[1, 1] * 100:+.2f} cm (split {m['split']['train']}/{m['split']['validation']}/"
         f"{m['split']['test']} over all of them, seed {m['split']['seed']}); made by `{m['made_by']}`. "
@@ -73,13 +78,26 @@ def put_section(readme: Path, name: str, rows: str) -> None:
     readme.write_text(body)
 
 
+PARSIMONY = 1.01  # a network within this factor of the lowest validation loss counts as as good
+
+
+def _fit(job):
+    from pokeplan.conditioned import fit_conditioned
+
+    f, com, d, config, seed, spec = job
+    return fit_conditioned(f, com, d, config=config, seed=seed, object_spec=spec)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--base", default="box_uniform")
     ap.add_argument("--name", default="box_com")
     ap.add_argument("--centres", default="8x6")
-    ap.add_argument("--samples-per-centre", type=int, default=625)
+    ap.add_argument("--samples-per-centre", type=int, default=1250)
     ap.add_argument("--range", type=float, default=0.6)
+    ap.add_argument("--hidden", default="64x64,128x128,100x100x100",
+                    help="architectures to train (comma-separated); the smallest within 1 %% of the lowest "
+                         "validation loss ships")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--data-dir", default="data/box_com")
     ap.add_argument("--models-dir", default="models")
@@ -95,6 +113,10 @@ def main():
         raise SystemExit(f"--centres must be NXxNY, got {args.centres!r}") from None
     if not (nx >= 1 and ny >= 1 and 0.0 < args.range < 1.0 and args.samples_per_centre >= 20):
         raise SystemExit("--centres needs positive counts, --range lies in (0, 1), --samples-per-centre >= 20")
+    try:
+        hidden = [tuple(int(w) for w in h.split("x")) for h in args.hidden.split(",")]
+    except ValueError:
+        raise SystemExit(f"--hidden must be widths like 64x64,128x128, got {args.hidden!r}") from None
     base = load_object(args.base)
     centres = training_centres(base, nx, ny, args.range, args.seed)
     data_dir = Path(args.data_dir)
@@ -117,16 +139,25 @@ def main():
         disp.append(a["displacement"][:n])
         coms.append(np.tile(c, (len(feats[-1]), 1)))
     f, com, d = np.concatenate(feats), np.concatenate(coms), np.concatenate(disp)
-    from pokeplan.conditioned import fit_conditioned  # after exploring: the data are kept if fitting fails
-
     own = load_model(args.base)
-    result = fit_conditioned(f, com, d, config=own.config, seed=args.seed, object_spec=base.to_dict(),
-                             progress=lambda e, tr, va: print(f"epoch {e}: train {tr:.5f} val {va:.5f}", flush=True)
-                             if e % 20 == 0 else None)
+    configs = [dataclasses.replace(own.config, hidden=h) for h in hidden]
+    jobs = [(f, com, d, c, args.seed, base.to_dict()) for c in configs]
+    with mp.get_context("spawn").Pool(min(2, len(jobs))) as pool:  # one torch thread each
+        fits = pool.map(_fit, jobs)
+    for c, r in zip(configs, fits):
+        print(f"{'x'.join(map(str, c.hidden))}: validation loss {r.best_validation_loss:.5f} (epoch {r.best_epoch}), "
+              f"test {r.test}", flush=True)
+    # chosen on the validation split only: the smallest network within 1 % of the lowest validation loss
+    # (the planner evaluates it thousands of times a plan; a larger one must earn its cost)
+    best = min(r.best_validation_loss for r in fits)
+    result = min((r for r in fits if r.best_validation_loss <= PARSIMONY * best),
+                 key=lambda r: sum(w.size for w, _ in r.model.full_weights))
     model = result.model
     model.meta["made_by"] = (f"python experiments/train_com_model.py --base {args.base} --name {args.name} "
                              f"--centres {args.centres} --samples-per-centre {args.samples_per_centre} "
-                             f"--range {args.range} --seed {args.seed}")
+                             f"--range {args.range} --hidden {args.hidden} --seed {args.seed}")
+    model.meta["candidates"] = [{"hidden": list(c.hidden), "best_validation_loss": r.best_validation_loss,
+                                 "test_metrics": r.test.to_dict()} for c, r in zip(configs, fits)]
     model.meta["dataset"] = str(data_dir)
     # the same test pushes predicted by the base object's own model, which assumes its own centre
     te = result.test_indices
@@ -142,6 +173,7 @@ def main():
     rows_path.write_text(rows)
     put_section(Path(args.models_dir) / "README.md", args.name, rows)
     save(Path(__file__).resolve().parent / "results" / f"train_{args.name}.json", {"model": str(out), "centres_m": centres.round(5).tolist(),
+                                     "candidates": model.meta["candidates"],
                                      "samples": int(len(f)), "test_metrics": result.test.to_dict(),
                                      "base_model_test_metrics": base_metrics.to_dict(),
                                      "com_range_m": model.com_range.tolist(), "seconds": result.seconds})

@@ -70,7 +70,8 @@ class AdaptOptions:
     prior_sigma: std of the physics parameters' prior around the trained values
     (limit-surface scale, pusher friction, centre of mass x and y in m).
     correction_scale, noise: (m, rad) prior std of the last-layer correction and
-    the observation noise of a displacement. A larger noise, (7 mm, 0.09 rad), about
+    the observation noise of a displacement (``latent`` takes its noise from the
+    conditioned model's own held-out errors instead). A larger noise, (7 mm, 0.09 rad), about
     what is left of a planned push's error once the centre of mass is known, predicts
     the next push better (``experiments/adapt_replay.py``), but together with a tie
     rule favouring the adapted models it did not change the replans significantly

@@ -225,6 +225,7 @@ class ConditionedFit:
     train_loss: list[float]
     val_loss: list[float]
     best_epoch: int
+    best_validation_loss: float
     test: Metrics
     seconds: float
     test_indices: np.ndarray = field(repr=False)
@@ -273,7 +274,7 @@ def fit_conditioned(features, coms, targets, config: ModelConfig | None = None, 
     test = Metrics.of(model.predict_at(features[te], coms[te]), targets[te], config.eta)
     model.meta["test_metrics"] = test.to_dict()
     model = model.at(model.com, model.com_cov)  # the metadata now holds the test metrics
-    return ConditionedFit(model, c_tr, c_va, best_epoch, test, time.perf_counter() - t0, te)
+    return ConditionedFit(model, c_tr, c_va, best_epoch, best, test, time.perf_counter() - t0, te)
 
 
 def com_posterior(model: ConditionedModel, features, observed, noise=None, grid: int = GRID):

@@ -1,0 +1,98 @@
+"""Issue 11's closed-loop targets, checked on a bench_adapt.py result with standard errors.
+
+Usage (from the repository root):
+    python experiments/adapt_targets.py experiments/results/bench_adapt_com_fresh.json
+        [--method auto+predict@box_com] [--baseline none] [--own box_uniform] [--out FILE.json]
+
+For every simulated object but ``--own``, with ``--method`` against ``--baseline`` (both in the file):
+
+- replans per run, their ratio to the baseline's (target: at most 0.5), and a 95 % bootstrap interval of
+  the ratio (trials resampled, 2000 times, seed 0);
+- pushes per run against ``--own``'s (the uniform box with its own model) with the baseline's rule and
+  with ``--method``'s rule: the mean difference and its standard error, paired by trial (every object
+  runs the same seeded goals, so trial i of two objects is the same query);
+- the first plan's time (the same query for every method), the mean time per plan call (target: at
+  most 1.3 times the baseline's) and the planning time per run, as ratios to the baseline's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _results import save  # noqa: E402
+
+
+def by_seed(rows, obj, method):
+    return {r["seed"]: r for r in rows if r["object"] == obj and r["method"] == method}
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("result")
+    ap.add_argument("--method", default="auto+predict@box_com")
+    ap.add_argument("--baseline", default="none")
+    ap.add_argument("--own", default="box_uniform")
+    ap.add_argument("--out", default=None, help="default: the result's name with _targets")
+    args = ap.parse_args()
+    try:
+        data = json.loads(Path(args.result).read_text())["results"]
+    except (OSError, ValueError, KeyError) as exc:
+        raise SystemExit(f"error: cannot read {args.result}: {exc}") from None
+    rows = data["rows"]
+    objects = sorted({r["object"] for r in rows} - {args.own})
+    methods = {r["method"] for r in rows}
+    for m in (args.method, args.baseline):
+        if m not in methods:
+            raise SystemExit(f"error: {args.result} has no method {m!r} (it has {', '.join(sorted(methods))})")
+    # the own object's pushes under the baseline's rule (the same rule, no adaptation) and the method's rule
+    own_rule = "none+predict" if "+predict" in args.method and "none+predict" in methods else args.baseline
+    own = {"baseline_rule": by_seed(rows, args.own, args.baseline), "method_rule": by_seed(rows, args.own, own_rule)}
+    rng = np.random.default_rng(0)
+    out = {}
+    for o in objects:
+        base, meth = by_seed(rows, o, args.baseline), by_seed(rows, o, args.method)
+        seeds = sorted(set(base) & set(meth))
+        rb = np.array([base[s]["replans"] for s in seeds], float)
+        rm = np.array([meth[s]["replans"] for s in seeds], float)
+        idx = rng.integers(0, len(seeds), (2000, len(seeds)))
+        ratios = rm[idx].mean(axis=1) / np.maximum(rb[idx].mean(axis=1), 1e-9)
+        pm = np.array([meth[s]["pushes"] for s in seeds], float)
+        entry = {"trials": len(seeds), "replans_baseline": rb.mean(), "replans_method": rm.mean(),
+                 "replans_ratio": rm.mean() / max(rb.mean(), 1e-9),
+                 "replans_ratio_95": [float(np.percentile(ratios, 2.5)), float(np.percentile(ratios, 97.5))],
+                 "pushes_method": pm.mean()}
+        for key, ref in own.items():
+            common = [s for s in seeds if s in ref]
+            d = np.array([meth[s]["pushes"] - ref[s]["pushes"] for s in common], float)
+            entry[f"pushes_minus_own_{key}"] = {"own_rule": args.baseline if key == "baseline_rule" else own_rule,
+                                                "own_pushes": float(np.mean([ref[s]["pushes"] for s in common])),
+                                                "mean": float(d.mean()),
+                                                "standard_error": float(d.std(ddof=1) / np.sqrt(len(d)))}
+        first = [np.mean([x[s].get("first_plan_time_s") or np.nan for s in seeds]) for x in (base, meth)]
+        per_call = [np.mean([x[s]["plan_time_per_call_s"] for s in seeds]) for x in (base, meth)]
+        per_run = [np.mean([x[s]["plan_time_per_call_s"] * x[s]["plan_calls"] for s in seeds]) for x in (base, meth)]
+        entry["first_plan_time_ratio"] = first[1] / first[0]
+        entry["plan_time_per_run_ratio"] = per_run[1] / per_run[0]
+        entry["plan_time_per_call_ratio"] = per_call[1] / per_call[0]
+        out[o] = {k: (float(v) if isinstance(v, (np.floating, float)) else v) for k, v in entry.items()}
+        e = out[o]
+        po, pb = e["pushes_minus_own_method_rule"], e["pushes_minus_own_baseline_rule"]
+        print(f"{o:12s} replans {e['replans_baseline']:.2f} -> {e['replans_method']:.2f} (x{e['replans_ratio']:.2f}, "
+              f"95 % {e['replans_ratio_95'][0]:.2f}..{e['replans_ratio_95'][1]:.2f}); pushes {e['pushes_method']:.2f}, "
+              f"own {po['own_pushes']:.2f} ({po['own_rule']}): {po['mean']:+.2f} ± {po['standard_error']:.2f}, "
+              f"own {pb['own_pushes']:.2f} ({pb['own_rule']}): {pb['mean']:+.2f} ± {pb['standard_error']:.2f}; "
+              f"first plan x{e['first_plan_time_ratio']:.2f}, per call x{e['plan_time_per_call_ratio']:.2f}, per run "
+              f"x{e['plan_time_per_run_ratio']:.2f}")
+    dest = args.out or str(Path(args.result).with_name(Path(args.result).stem + "_targets.json"))
+    save(dest, {"source": args.result, "method": args.method, "baseline": args.baseline, "own": args.own,
+                "objects": out})
+
+
+if __name__ == "__main__":
+    main()
