@@ -125,13 +125,8 @@ def main():
     for k, c in enumerate(centres):
         spec = dataclasses.replace(base, name=f"{args.base}_com{k:02d}", com_offset=(float(c[0]), float(c[1])))
         path = data_dir / f"{spec.name}.sqlite"
-        have = 0
-        if path.exists():
-            with Dataset.open(path) as ds:
-                have = len(ds)
-        if have < args.samples_per_centre:
-            print(f"[{k + 1}/{len(centres)}] centre ({c[0]:+.4f}, {c[1]:+.4f}) m: exploring into {path}", flush=True)
-            explore(spec, args.samples_per_centre, path, seed=args.seed + k, workers=2)
+        print(f"[{k + 1}/{len(centres)}] centre ({c[0]:+.4f}, {c[1]:+.4f}) m: {path}", flush=True)
+        explore(spec, args.samples_per_centre, path, seed=args.seed + k, workers=2)  # the total: a full file stays
         with Dataset.open(path) as ds:
             a = ds.arrays()
         n = args.samples_per_centre

@@ -55,7 +55,7 @@ import numpy as np
 from . import se2
 from .errors import InvalidArgument, InvalidArgumentType
 from .physics import PARAM_NAMES as PARAMS  # (ls_scale, pusher_friction, com_x, com_y)
-from .validate import integer, number
+from .validate import integer, number, point
 
 __all__ = ["AdaptOptions", "OnlineAdapter", "ADAPT_METHODS", "with_centre_of_mass"]
 
@@ -123,8 +123,9 @@ class OnlineAdapter:
         elif method == "latent":
             raise InvalidArgument(f"adapt method 'latent' needs a model conditioned on the centre of mass "
                                   f"(pokeplan.conditioned), not a {model.kind} model")
-        elif conditioned and method == "physics":
-            raise InvalidArgument("a conditioned model adapts its centre of mass with method 'latent' (or 'auto')")
+        elif conditioned:
+            raise InvalidArgument(f"a conditioned model adapts its centre of mass with method 'latent' (or 'auto'), "
+                                  f"not {method!r}")
         if method == "last_layer" and not _networks(model):
             raise InvalidArgument("adapt method 'last_layer' needs a model with networks; a physics model "
                                   "adapts with method 'physics'")
@@ -259,7 +260,7 @@ class OnlineAdapter:
             return net.with_output_correction(dw[:-1], dw[-1])
 
         nets = _networks(base)
-        if base.kind in ("mlp", "conditioned"):
+        if base.kind == "mlp":
             return corrected(base, err)
         # every member gets the correction of the ensemble's error (the spread is kept)
         from .composite import CompositeModel
@@ -289,12 +290,7 @@ def with_centre_of_mass(model, com) -> object:
     if not is_model(model):
         raise InvalidArgumentType(f"model must be a forward model (load_model(name) gives one), got "
                                   f"{type(model).__name__}")
-    try:
-        com = np.asarray(com, float).reshape(-1)
-    except (TypeError, ValueError):
-        raise InvalidArgumentType("com must be two numbers (x, y in m)") from None
-    if com.shape != (2,) or not np.all(np.isfinite(com)):
-        raise InvalidArgument("com must be two finite numbers (x, y in m)")
+    com = point(com, "com")
     if model.kind == "conditioned":  # the centre is the network's own input
         return model.at(com)
     spec = model.object_spec
@@ -407,6 +403,6 @@ def _split(dwb):
 
 
 def _networks(model) -> list:
-    if model.kind in ("mlp", "conditioned"):
+    if model.kind == "mlp":
         return [model]
     return list(getattr(model, "members", []))

@@ -42,8 +42,8 @@ class CompositeModel(ModelFacts):
         members = list(members)
         if prior is None and not members:
             raise ModelError("a composite model needs a physics prior, networks, or both")
-        if not all(isinstance(m, ForwardModel) for m in members):
-            raise InvalidArgumentType("members must be ForwardModels")
+        if not all(isinstance(m, ForwardModel) and m.kind == "mlp" for m in members):
+            raise InvalidArgumentType("members must be ForwardModels (networks of the push alone)")
         self.prior = prior
         self.members = members
         self.meta = dict(meta)

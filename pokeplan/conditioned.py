@@ -35,8 +35,8 @@ import numpy as np
 from . import se2
 from .errors import InvalidArgument, InvalidArgumentType
 from .model import (FORMAT_VERSION, ForwardModel, Metrics, ModelConfig, ModelError, _as_float_arrays, _train_network,
-                    check_training_data, data_hash, encode_features, split_indices, write_model_file)
-from .validate import integer, seed as validate_seed
+                    check_training_data, data_hash, encode_features, network_parts, split_indices, write_model_file)
+from .validate import integer, point, seed as validate_seed
 
 __all__ = ["ConditionedModel", "ConditionedFit", "fit_conditioned", "com_posterior"]
 
@@ -67,42 +67,47 @@ class ConditionedModel(ForwardModel):
         self.full_in_low = np.asarray(in_low, float)
         self.full_in_high = np.asarray(in_high, float)
         self.com_range = np.asarray(com_range, float)
-        widths = [8, *config.hidden, 3]
-        if len(self.full_weights) != len(widths) - 1 or self.full_weights[0][0].shape != (widths[1], 8):
-            raise ModelError(f"a conditioned model's first layer takes 8 inputs and it has {len(widths) - 1} layers; "
-                             f"got {len(self.full_weights)} layers, the first of shape {self.full_weights[0][0].shape}")
-        if self.full_in_low.shape != (8,) or self.full_in_high.shape != (8,):
-            raise ModelError("a conditioned model's input bounds must have 8 values")
-        if self.com_range.shape != (2, 2) or not np.all(np.isfinite(self.com_range)) \
-                or np.any(self.com_range[:, 1] < self.com_range[:, 0]):
-            raise ModelError("a conditioned model's com_range must be [[x_low, x_high], [y_low, y_high]] (m)")
+        self._check_full(config)
         if com is None:
             own = (meta.get("object") or {}).get("com_offset", (0.0, 0.0))
             com = np.clip(np.asarray(own, float), self.com_range[:, 0], self.com_range[:, 1])
         self.com = self._checked_com(com)
-        if com_cov is None:
+        if com_cov is None:  # uniform over the trained range
             com_cov = np.diag((self.com_range[:, 1] - self.com_range[:, 0]) ** 2 / 12.0)
-        self.com_cov = np.asarray(com_cov, float)
-        if self.com_cov.shape != (2, 2) or not np.all(np.isfinite(self.com_cov)):
-            raise InvalidArgument("com_cov must be a finite 2 x 2 covariance (m^2)")
+        self.com_cov = _checked_cov(com_cov)
         w0, b0 = self.full_weights[0]
-        span = self._span()
-        u = 2.0 * (self.com - self.full_in_low[6:]) / span[6:] - 1.0
+        u = 2.0 * (self.com - self.full_in_low[6:]) / self._span()[6:] - 1.0
         folded = (w0[:, :6], (b0.astype(float) + w0[:, 6:].astype(float) @ u).astype(np.float32))
         super().__init__([folded, *self.full_weights[1:]], self.full_in_low[:6], self.full_in_high[:6], out_mean,
                          out_scale, config, meta)
 
+    def _check_full(self, config: ModelConfig):
+        """Raise ModelError unless the whole network chains 8 -> hidden... -> 3, its input bounds are
+        ordered and finite, and com_range lies within the bounds of the centre's inputs."""
+        widths = [8, *config.hidden, 3]
+        if len(self.full_weights) != len(widths) - 1:
+            raise ModelError(f"the conditioned model has {len(self.full_weights)} layers, its config says "
+                             f"{len(widths) - 1}")
+        for i, (w, b) in enumerate(self.full_weights):
+            if w.shape != (widths[i + 1], widths[i]) or b.shape != (widths[i + 1],):
+                raise ModelError(f"conditioned layer {i} has weights {w.shape} and bias {b.shape}, expected "
+                                 f"{(widths[i + 1], widths[i])} and {(widths[i + 1],)} (8 inputs: the push, then the "
+                                 "centre of mass)")
+        lo, hi, r = self.full_in_low, self.full_in_high, self.com_range
+        if lo.shape != (8,) or hi.shape != (8,) or not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))) \
+                or np.any(hi < lo):
+            raise ModelError("a conditioned model's input bounds must be 8 finite values, high above low")
+        if r.shape != (2, 2) or not np.all(np.isfinite(r)) or np.any(r[:, 1] < r[:, 0]) \
+                or np.any(r[:, 0] < lo[6:] - 1e-9) or np.any(r[:, 1] > hi[6:] + 1e-9):
+            raise ModelError("a conditioned model's com_range must be [[x_low, x_high], [y_low, y_high]] (m) within "
+                             "the bounds of its centre-of-mass inputs")
+
     def _span(self):
         s = self.full_in_high - self.full_in_low
-        return np.where(s > 1e-12, s, 1.0)
+        return np.where(s > 1e-12, s, 1.0)  # the rule of ForwardModel's normalisation
 
     def _checked_com(self, com) -> np.ndarray:
-        try:
-            c = np.asarray(com, float).reshape(-1)
-        except (TypeError, ValueError):
-            raise InvalidArgumentType("com must be two numbers (x, y in m)") from None
-        if c.shape != (2,) or not np.all(np.isfinite(c)):
-            raise InvalidArgument("com must be two finite numbers (x, y in m)")
+        c = point(com, "com")
         lo, hi = self.com_range[:, 0] - 1e-6, self.com_range[:, 1] + 1e-6
         if np.any(c < lo) or np.any(c > hi):
             r = self.com_range
@@ -112,23 +117,28 @@ class ConditionedModel(ForwardModel):
 
     def at(self, com, cov=None) -> "ConditionedModel":
         """The same network assuming the centre of mass ``com`` (x, y in m, object frame), known to
-        covariance ``cov`` (2, 2) (m^2; None: zero); this one is unchanged."""
+        covariance ``cov`` (2, 2) (m^2; None: exactly, a zero covariance; the constructor's None is
+        the uniform prior instead). This model is unchanged, and so is the metadata's object
+        description (its ``com_offset`` stays the training object's)."""
         return ConditionedModel(self.full_weights, self.full_in_low, self.full_in_high, self.out_mean,
                                 self.out_scale, self.config, self.meta, self.com_range, com,
                                 np.zeros((2, 2)) if cov is None else cov)
 
+    def with_output_correction(self, dw, db, meta: dict | None = None):
+        raise InvalidArgument("a conditioned model adapts its centre of mass (method 'latent'), not its output layer")
+
     def predict_with_uncertainty(self, features) -> tuple[np.ndarray, np.ndarray]:
         """(mean (N, 3), spread (N, 3)): the prediction at ``com`` and its first-order std under the
-        centre's covariance ``com_cov`` (the changes when the centre moves by one std along each of
-        the covariance's two principal axes, added in quadrature)."""
+        centre's covariance ``com_cov``: half the change between the centre moved by minus and plus
+        one std along each of the covariance's two principal axes, added in quadrature."""
         mean = self.predict(features)
-        vals, vecs = np.linalg.eigh(0.5 * (self.com_cov + self.com_cov.T))
+        vals, vecs = np.linalg.eigh(self.com_cov)
         steps = (vecs * np.sqrt(np.clip(vals, 0.0, None))).T  # (2, 2): one row per principal axis
         if not np.any(steps):
             return mean, np.zeros_like(mean)
-        moved = self.predict_grid(features, self.com + steps)  # (2, N, 3)
-        d = moved - mean[None]
-        d[..., 2] = se2.wrap_angle(d[..., 2])
+        moved = self.predict_grid(features, np.concatenate([self.com + steps, self.com - steps]))  # (4, N, 3)
+        d = 0.5 * (moved[:2] - moved[2:])
+        d[..., 2] = 0.5 * se2.wrap_angle(moved[:2, :, 2] - moved[2:, :, 2])
         return mean, np.sqrt(np.sum(d ** 2, axis=0))
 
     def describe(self) -> str:
@@ -140,12 +150,27 @@ class ConditionedModel(ForwardModel):
         from .validate import push_features
 
         f = push_features(features)
-        c = np.asarray(coms, float).reshape(-1, 2)
+        c = _coms(coms)
         lo, span = self.full_in_low, self._span()
         u_push = 2.0 * (encode_features(f) - lo[:6]) / span[:6] - 1.0  # (N, 6)
         u_com = 2.0 * (c - lo[6:]) / span[6:] - 1.0  # (G, 2)
         w0, b0 = (a.astype(float) for a in self.full_weights[0])
-        h = (u_push @ w0[:, :6].T)[None] + (u_com @ w0[:, 6:].T + b0)[:, None]  # (G, N, H)
+        return self._after_first((u_push @ w0[:, :6].T)[None] + (u_com @ w0[:, 6:].T + b0)[:, None])  # (G, N, H)
+
+    def predict_at(self, features, coms) -> np.ndarray:
+        """Displacements (N, 3) of the pushes ``features`` (N, 5), push k at the centre ``coms[k]`` (N, 2) (m)."""
+        from .validate import push_features
+
+        f = push_features(features)
+        c = _coms(coms)
+        if len(c) != len(f):
+            raise InvalidArgument(f"coms must have one row per push, got {len(c)} for {len(f)}")
+        x = np.column_stack([encode_features(f), c])
+        w0, b0 = (a.astype(float) for a in self.full_weights[0])
+        return self._after_first((2.0 * (x - self.full_in_low) / self._span() - 1.0) @ w0.T + b0)
+
+    def _after_first(self, h) -> np.ndarray:
+        """The rest of the whole network (float64) from the first layer's pre-activations."""
         h = self._act(h)
         rest = self.full_weights[1:]
         for i, (w, b) in enumerate(rest):
@@ -153,14 +178,6 @@ class ConditionedModel(ForwardModel):
             if i < len(rest) - 1:
                 h = self._act(h)
         return h * self.out_scale + self.out_mean
-
-    def predict_at(self, features, coms) -> np.ndarray:
-        """Displacements (N, 3) of the pushes ``features`` (N, 5), push k at the centre ``coms[k]`` (N, 2) (m)."""
-        c = np.asarray(coms, float).reshape(-1, 2)
-        f = np.asarray(features, float).reshape(-1, 5)
-        if len(c) != len(f):
-            raise InvalidArgument(f"coms must have one row per push, got {len(c)} for {len(f)}")
-        return _predict_rows(self, f, c)
 
     def noise(self) -> np.ndarray:
         """(3,) standard deviations (m, m, rad) of one push's error, from the held-out mean errors."""
@@ -173,48 +190,51 @@ class ConditionedModel(ForwardModel):
         return np.array([s_t, s_t, s_a])
 
     # --- files -----------------------------------------------------------------------------------
-    def save(self, path, inputs=()) -> "Path":  # noqa: F821
-        """Write the whole network (8 inputs), its range and the centre it assumes, atomically."""
+    def tensors(self, prefix: str = "") -> dict[str, np.ndarray]:
+        """The arrays of the whole network (8 inputs) and its range, names prefixed by ``prefix``."""
         tensors = {}
         for i, (w, b) in enumerate(self.full_weights):
-            tensors[f"layer{i}.weight"] = np.ascontiguousarray(w)
-            tensors[f"layer{i}.bias"] = np.ascontiguousarray(b)
-        for key in ("full_in_low", "full_in_high"):
-            tensors[key[5:]] = getattr(self, key).astype(np.float64)
-        tensors["out_mean"], tensors["out_scale"] = self.out_mean.astype(np.float64), self.out_scale.astype(np.float64)
-        tensors["com_range"] = self.com_range.astype(np.float64)
+            tensors[f"{prefix}layer{i}.weight"] = np.ascontiguousarray(w)
+            tensors[f"{prefix}layer{i}.bias"] = np.ascontiguousarray(b)
+        tensors[prefix + "in_low"], tensors[prefix + "in_high"] = self.full_in_low, self.full_in_high
+        tensors[prefix + "out_mean"], tensors[prefix + "out_scale"] = self.out_mean, self.out_scale
+        tensors[prefix + "com_range"] = self.com_range
+        return {k: v.astype(np.float64) if v.dtype != np.float32 else v for k, v in tensors.items()}
+
+    def save(self, path, inputs=()) -> "Path":  # noqa: F821
+        """Write the whole network (8 inputs), its range and the centre it assumes, atomically."""
         meta = dict(self.meta, format_version=FORMAT_VERSION, kind=self.kind, config=self.config.to_dict(),
                     layers=len(self.full_weights), latent=list(LATENT), com=[float(v) for v in self.com],
                     com_cov=self.com_cov.tolist())
-        return write_model_file(path, tensors, meta, inputs)
+        return write_model_file(path, self.tensors(), meta, inputs)
 
     @classmethod
-    def from_parts(cls, tensors: dict, meta: dict, prefix: str = "") -> "ConditionedModel":
-        """A conditioned model from a file's tensors and metadata (``config``, ``layers``, ``com``)."""
-        cfg = meta["config"]
-        if not isinstance(cfg, dict) or not isinstance(cfg.get("hidden"), list):
-            raise TypeError("config must be an object with a list 'hidden'")
-        config = ModelConfig(**{**cfg, "hidden": tuple(cfg["hidden"])})
-        layers = meta["layers"]
-        if isinstance(layers, bool) or not isinstance(layers, int) or not 1 <= layers <= 16:
-            raise ValueError(f"'layers' is {layers!r:.20}")
-        weights = [(tensors[f"layer{i}.weight"], tensors[f"layer{i}.bias"]) for i in range(layers)]
-        rest = {k: v for k, v in meta.items() if k not in ("config", "layers", "format_version", "kind", "com",
-                                                           "com_cov", "latent")}
+    def from_parts(cls, tensors: dict, meta: dict) -> "ConditionedModel":
+        """A conditioned model from a file's tensors and metadata (``config``, ``layers``, ``com``, ``com_cov``)."""
+        config, weights, rest = network_parts(tensors, meta, own_keys=("com", "com_cov", "latent"))
         return cls(weights, tensors["in_low"], tensors["in_high"], tensors["out_mean"], tensors["out_scale"], config,
                    rest, tensors["com_range"], meta.get("com"), meta.get("com_cov"))
 
 
-def _predict_rows(model: ConditionedModel, f, c) -> np.ndarray:
-    """Push k at centre c[k], in one pass."""
-    lo, span = model.full_in_low, model._span()
-    x = np.column_stack([encode_features(f), c])
-    h = 2.0 * (x - lo) / span - 1.0
-    for i, (w, b) in enumerate(model.full_weights):
-        h = h @ w.astype(float).T + b.astype(float)
-        if i < len(model.full_weights) - 1:
-            h = model._act(h)
-    return h * model.out_scale + model.out_mean
+def _coms(coms) -> np.ndarray:
+    try:
+        c = np.asarray(coms, float)
+    except (TypeError, ValueError):
+        raise InvalidArgumentType("centres of mass must be numbers (x, y in m)") from None
+    if c.size % 2 or not np.all(np.isfinite(c)):
+        raise InvalidArgument(f"centres of mass must be finite pairs (x, y in m), got shape {c.shape}")
+    return c.reshape(-1, 2)
+
+
+def _checked_cov(cov) -> np.ndarray:
+    try:
+        c = np.asarray(cov, float)
+    except (TypeError, ValueError):
+        raise InvalidArgumentType("com_cov must be a 2 x 2 covariance (m^2)") from None
+    if c.shape != (2, 2) or not np.all(np.isfinite(c)) or not np.allclose(c, c.T, atol=1e-12) \
+            or np.any(np.linalg.eigvalsh(0.5 * (c + c.T)) < -1e-12):
+        raise InvalidArgument("com_cov must be a finite, symmetric, positive semi-definite 2 x 2 covariance (m^2)")
+    return 0.5 * (c + c.T)
 
 
 @dataclass
@@ -236,7 +256,8 @@ def fit_conditioned(features, coms, targets, config: ModelConfig | None = None, 
     """Train a :class:`ConditionedModel` on pushes of one footprint explored with its centre of
     mass at ``coms`` (N, 2) (m, object frame; one row per push), features (N, 5), displacements
     (N, 3). The split (70/15/15 by ``seed``), Adam, the SE(2) loss and early stopping are those of
-    :func:`pokeplan.model.fit`; the trained range of centres is the range of ``coms``."""
+    :func:`pokeplan.model.fit`; the trained range of centres is the range of the training split's
+    ``coms``, and the model assumes its object's own centre (clipped to that range) until told."""
     config = config or ModelConfig()
     if not isinstance(config, ModelConfig):
         raise InvalidArgumentType(f"config must be a ModelConfig, got {type(config).__name__}")
@@ -273,7 +294,6 @@ def fit_conditioned(features, coms, targets, config: ModelConfig | None = None, 
     model = ConditionedModel(weights, lo, hi, mean, scale, config, meta, com_range)
     test = Metrics.of(model.predict_at(features[te], coms[te]), targets[te], config.eta)
     model.meta["test_metrics"] = test.to_dict()
-    model = model.at(model.com, model.com_cov)  # the metadata now holds the test metrics
     return ConditionedFit(model, c_tr, c_va, best_epoch, best, test, time.perf_counter() - t0, te)
 
 
@@ -288,14 +308,22 @@ def com_posterior(model: ConditionedModel, features, observed, noise=None, grid:
     r = model.com_range
     gx, gy = np.meshgrid(np.linspace(r[0, 0], r[0, 1], grid), np.linspace(r[1, 0], r[1, 1], grid), indexing="ij")
     coms = np.column_stack([gx.ravel(), gy.ravel()])
-    F = np.asarray(features, float).reshape(-1, 5)
-    Y = np.asarray(observed, float).reshape(-1, 3)
-    if len(F) != len(Y):
-        raise InvalidArgument(f"features and observed must have the same rows, got {len(F)} and {len(Y)}")
+    from .validate import push_features
+
+    F = push_features(features)
+    try:
+        Y = np.asarray(observed, float)
+    except (TypeError, ValueError):
+        raise InvalidArgumentType("observed must be an (n, 3) array of displacements") from None
+    if Y.shape != (len(F), 3) or not np.all(np.isfinite(Y)):
+        raise InvalidArgument(f"observed must be finite displacements (n, 3), one per push: got shape {Y.shape} "
+                              f"for {len(F)} pushes")
     if len(F) == 0:
         w = np.full(len(coms), 1.0 / len(coms))
     else:
-        sigma = model.noise() if noise is None else np.asarray(noise, float).reshape(3)
+        sigma = model.noise() if noise is None else np.asarray(noise, float).reshape(-1)
+        if sigma.shape != (3,) or not np.all(np.isfinite(sigma)) or np.any(sigma <= 0):
+            raise InvalidArgument("noise must be three positive standard deviations (m, m, rad)")
         e = model.predict_grid(F, coms) - Y[None]  # (G, n, 3)
         e[..., 2] = se2.wrap_angle(e[..., 2])
         log_lik = -0.5 * np.sum((e / sigma) ** 2, axis=(1, 2))
@@ -303,5 +331,6 @@ def com_posterior(model: ConditionedModel, features, observed, noise=None, grid:
         w /= w.sum()
     mean = w @ coms
     d = coms - mean
-    cov = (w[:, None] * d).T @ d
+    h = (r[:, 1] - r[:, 0]) / (grid - 1)  # the lattice's spacing: a posterior narrower than it keeps its width
+    cov = (w[:, None] * d).T @ d + np.diag(h ** 2 / 12.0)
     return mean, cov

@@ -337,18 +337,27 @@ class ForwardModel(ModelFacts):
     @classmethod
     def from_parts(cls, tensors: dict, meta: dict, prefix: str = "") -> "ForwardModel":
         """A network from a file's tensors and its own metadata (``config``, ``layers``)."""
-        cfg = meta["config"]
-        if not isinstance(cfg, dict) or not isinstance(cfg.get("hidden"), list):
-            raise TypeError("config must be an object with a list 'hidden'")
-        config = ModelConfig(**{**cfg, "hidden": tuple(cfg["hidden"])})
-        layers = meta["layers"]
-        if isinstance(layers, bool) or not isinstance(layers, int) or not 1 <= layers <= MAX_DEPTH + 1:
-            raise ValueError(f"'layers' is {layers!r:.20}")
-        if not isinstance(meta.get("object", {}), dict):
-            raise TypeError("'object' must be an object description")
-        weights = [(tensors[f"{prefix}layer{i}.weight"], tensors[f"{prefix}layer{i}.bias"]) for i in range(layers)]
+        config, weights, rest = network_parts(tensors, meta, prefix)
         return cls(weights, *(tensors[prefix + k] for k in ("in_low", "in_high", "out_mean", "out_scale")), config,
-                   {k: v for k, v in meta.items() if k not in ("config", "layers", "format_version", "kind")})
+                   rest)
+
+
+def network_parts(tensors: dict, meta: dict, prefix: str = "", own_keys=()) -> tuple:
+    """(config, layers [(W, b)], the rest of the metadata) of a network in a model file; the rest
+    leaves out the file's own keys (format, kind, config, layers and ``own_keys``). Raises
+    KeyError, TypeError or ValueError on a malformed file (read_model_file makes them one line)."""
+    cfg = meta["config"]
+    if not isinstance(cfg, dict) or not isinstance(cfg.get("hidden"), list):
+        raise TypeError("config must be an object with a list 'hidden'")
+    config = ModelConfig(**{**cfg, "hidden": tuple(cfg["hidden"])})
+    layers = meta["layers"]
+    if isinstance(layers, bool) or not isinstance(layers, int) or not 1 <= layers <= MAX_DEPTH + 1:
+        raise ValueError(f"'layers' is {layers!r:.20}")
+    if not isinstance(meta.get("object", {}), dict):
+        raise TypeError("'object' must be an object description")
+    weights = [(tensors[f"{prefix}layer{i}.weight"], tensors[f"{prefix}layer{i}.bias"]) for i in range(layers)]
+    skip = {"config", "layers", "format_version", "kind", *own_keys}
+    return config, weights, {k: v for k, v in meta.items() if k not in skip}
 
 
 MODEL_KINDS = ("mlp", "physics", "residual", "ensemble", "conditioned")

@@ -21,7 +21,7 @@ import numpy as np
 
 from .errors import InvalidArgument, InvalidArgumentType, PokeplanError
 
-__all__ = ["integer", "seed", "push_features", "number", "pose", "read_text", "parse_toml", "MAX_SEED", "MAX_POSE_ANGLE"]
+__all__ = ["integer", "seed", "point", "push_features", "number", "pose", "read_text", "parse_toml", "MAX_SEED", "MAX_POSE_ANGLE"]
 
 MAX_SEED = 2**63 - 1
 MAX_POSE_ANGLE = 1000.0  # rad: a pose angle beyond this is a unit mistake, not a turn
@@ -117,6 +117,17 @@ def parse_toml(text: str, where: str, error: type[PokeplanError] = PokeplanError
         raise error(f"{where}: malformed TOML: {exc}") from None
     except RecursionError:
         raise error(f"{where}: malformed TOML: nested too deeply") from None
+
+
+def point(value, name: str = "com") -> np.ndarray:
+    """A point (x, y in m) as a float (2,) array; InvalidArgument(Type) for anything else."""
+    try:
+        p = np.asarray(value, float).reshape(-1)
+    except (TypeError, ValueError):
+        raise InvalidArgumentType(f"{name} must be two numbers (x, y in m)") from None
+    if p.shape != (2,) or not np.all(np.isfinite(p)):
+        raise InvalidArgument(f"{name} must be two finite numbers (x, y in m)")
+    return p
 
 
 def push_features(features) -> np.ndarray:

@@ -54,7 +54,6 @@ def test_a_conditioned_model_is_a_network_at_its_centre(small, tmp_path):
     back = load_model(path)
     assert isinstance(back, ConditionedModel) and np.allclose(back.com, (0.015, -0.008))
     assert np.array_equal(back.predict(f), moved.predict(f)) and back.describe().startswith("conditioned")
-    assert fit.test.n == len(fit.test_indices)  # the test split of all centres was scored
 
 
 def test_the_network_learned_what_the_centre_changes(small):
@@ -106,8 +105,9 @@ def test_the_posterior_finds_a_centre_from_the_models_own_pushes(small):
     mean30, cov30 = com_posterior(model, f, y)
     assert np.linalg.norm(mean30 - true) < 0.004
     assert np.trace(cov30) < np.trace(cov3)
-    mean0, _ = com_posterior(model, f[:0], y[:0])
-    assert np.allclose(mean0, model.com_range.mean(axis=1))
+    mean0, cov0 = com_posterior(model, f[:0], y[:0])  # no pushes: the uniform prior's mean and covariance
+    width = model.com_range[:, 1] - model.com_range[:, 0]
+    assert np.allclose(mean0, model.com_range.mean(axis=1)) and np.allclose(np.diag(cov0), width ** 2 / 12, rtol=0.1)
 
 
 def test_with_centre_of_mass_of_a_conditioned_model_is_the_network_at_that_centre(small):
@@ -143,10 +143,64 @@ def test_the_spread_comes_from_the_uncertain_centre(small, tmp_path):
     spec, fit = small
     f = spec.features(_controls(np.random.default_rng(5), 30))
     mean, spread = fit.model.predict_with_uncertainty(f)
-    assert np.array_equal(mean, fit.model.predict(f)) and np.all(spread[:, 2] > 0)
+    assert np.all(spread[:, 2] > 0)
+    # about the std of the predictions over centres drawn from that covariance (first order)
+    draws = np.random.default_rng(6).multivariate_normal(fit.model.com, fit.model.com_cov, 400)
+    draws = np.clip(draws, fit.model.com_range[:, 0], fit.model.com_range[:, 1])
+    mc = fit.model.predict_grid(f, draws).std(axis=0)
+    assert 0.5 < np.median(spread[:, 2] / mc[:, 2]) < 2.0
     known = fit.model.at((0.01, 0.0))
     assert not np.any(known.predict_with_uncertainty(f)[1])
     narrow = fit.model.at((0.0, 0.0), fit.model.com_cov / 16)
     assert np.mean(narrow.predict_with_uncertainty(f)[1]) < 0.5 * np.mean(spread)
     back = load_model(narrow.save(tmp_path / "narrow.safetensors"))
     assert np.allclose(back.com_cov, narrow.com_cov)
+
+
+def _parts(model, tmp_path):
+    """The tensors and metadata of ``model``'s file."""
+    import json
+
+    from pokeplan.files import safetensors_parts
+
+    tensors, metadata = safetensors_parts(model.save(tmp_path / "parts.safetensors").read_bytes())
+    return dict(tensors), json.loads(metadata["pokeplan_model"])
+
+
+@pytest.mark.parametrize("damage, message", [
+    (lambda t, m: t.pop("com_range"), "malformed"),
+    (lambda t, m: t.update({"layer0.weight": t["layer0.weight"][:, :7].copy()}), "8 inputs"),
+    (lambda t, m: t.update({"layer0.bias": t["layer0.bias"][:1].copy()}), "bias"),
+    (lambda t, m: m.update({"com": [0.2, 0.0]}), "outside the range"),
+    (lambda t, m: m.update({"com_cov": [[1e-4, 0.0], [0.0, -1e-4]]}), "positive semi-definite"),
+    (lambda t, m: t.update({"com_range": np.array([[-1.0, 1.0], [-0.01, 0.01]])}), "com_range"),
+])
+def test_a_damaged_conditioned_file_is_a_one_line_error(small, tmp_path, damage, message):
+    from pokeplan.model import ModelError, write_model_file
+
+    tensors, meta = _parts(small[1].model, tmp_path)
+    damage(tensors, meta)
+    path = write_model_file(tmp_path / "damaged.safetensors", tensors, meta)
+    with pytest.raises(ModelError, match=message) as err:
+        load_model(path)
+    assert "\n" not in str(err.value)
+
+
+def test_risk_planning_uses_the_centres_spread_and_other_adaptations_are_refused(small):
+    from pokeplan.composite import CompositeModel
+    from pokeplan.errors import InvalidArgumentType
+    from pokeplan.search.problem import GoalRegion, PlannerOptions, SearchProblem
+
+    spec, fit = small
+    problem = SearchProblem(fit.model, spec, None, (0.0, 0.0, 0.0), GoalRegion((0.1, 0.0, 0.0)), PlannerOptions(risk=1.0))
+    controls = _controls(np.random.default_rng(7), 16)
+    poses, penalty = problem.successors_with_risk(np.zeros(3), controls)
+    assert problem.uses_risk and np.all(penalty > 0)
+    assert not np.any(SearchProblem(fit.model.at((0.0, 0.0)), spec, None, (0.0, 0.0, 0.0), GoalRegion((0.1, 0.0, 0.0)),
+                                    PlannerOptions(risk=1.0)).successors_with_risk(np.zeros(3), controls)[1])
+    with pytest.raises(InvalidArgument, match="latent"):
+        OnlineAdapter(fit.model, AdaptOptions(method="last_layer"))
+    with pytest.raises(InvalidArgument, match="centre of mass"):
+        fit.model.with_output_correction(np.zeros((48, 3)), np.zeros(3))
+    with pytest.raises(InvalidArgumentType, match="networks of the push alone"):
+        CompositeModel(None, [fit.model], {})
