@@ -170,10 +170,8 @@ class OnlineAdapter:
         w = self.options.window
         del self._features[:-w], self._targets[:-w]
         F, Y = np.array(self._features), np.array(self._targets)
-        if self.method == "latent":
-            self.model = self._latent(F, Y)
-        else:
-            self.model = self._physics(F, Y) if self.method == "physics" else self._last_layer(F, Y)
+        step = {"latent": self._latent, "physics": self._physics, "last_layer": self._last_layer}[self.method]
+        self.model = step(F, Y)
         return self.model
 
     def _latent(self, F, Y):

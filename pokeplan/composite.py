@@ -83,6 +83,11 @@ class CompositeModel(ModelFacts):
             out = out + sum(m.predict(f) for m in self.members) / self._k
         return out
 
+    @property
+    def has_spread(self) -> bool:
+        """True with two or more networks: their disagreement is the spread."""
+        return self._k > 1
+
     def predict_with_uncertainty(self, features) -> tuple[np.ndarray, np.ndarray]:
         """(mean (N, 3), spread (N, 3)): the spread is the members' standard deviation per
         component (m, m, rad; ddof 1), zero for fewer than two members."""

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 import time
+from pathlib import Path
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -60,6 +61,7 @@ class ConditionedModel(ForwardModel):
     """
 
     kind = "conditioned"
+    has_spread = True  # the spread the centre's covariance causes
 
     def __init__(self, full_weights, in_low, in_high, out_mean, out_scale, config: ModelConfig, meta: dict,
                  com_range, com=None, com_cov=None):
@@ -198,10 +200,10 @@ class ConditionedModel(ForwardModel):
             tensors[f"{prefix}layer{i}.bias"] = np.ascontiguousarray(b)
         tensors[prefix + "in_low"], tensors[prefix + "in_high"] = self.full_in_low, self.full_in_high
         tensors[prefix + "out_mean"], tensors[prefix + "out_scale"] = self.out_mean, self.out_scale
-        tensors[prefix + "com_range"] = self.com_range
-        return {k: v.astype(np.float64) if v.dtype != np.float32 else v for k, v in tensors.items()}
+        tensors[prefix + "com_range"] = self.com_range  # the float64 arrays stay float64, the layers float32
+        return tensors
 
-    def save(self, path, inputs=()) -> "Path":  # noqa: F821
+    def save(self, path, inputs=()) -> Path:
         """Write the whole network (8 inputs), its range and the centre it assumes, atomically."""
         meta = dict(self.meta, format_version=FORMAT_VERSION, kind=self.kind, config=self.config.to_dict(),
                     layers=len(self.full_weights), latent=list(LATENT), com=[float(v) for v in self.com],

@@ -251,6 +251,8 @@ class ForwardModel(ModelFacts):
         h += self._last[1]
         return h.astype(float)
 
+    has_spread = False  # predict_with_uncertainty's spread is zero (the planner's risk skips it)
+
     def predict_with_uncertainty(self, features) -> tuple[np.ndarray, np.ndarray]:
         """(mean (N, 3), spread (N, 3)): one network has no spread, so the spread is zero."""
         mean = self.predict(features)

@@ -223,7 +223,7 @@ class SearchProblem:
         self.goal_pose = np.asarray(goal.pose, float)
         self.perimeter = spec.contour.perimeter
         self._spread_weights = np.array([1.0, 1.0, options.orientation_weight]) * options.risk
-        self.uses_risk = options.risk > 0 and (len(getattr(model, "members", ())) > 1 or model.kind == "conditioned")
+        self.uses_risk = options.risk > 0 and getattr(model, "has_spread", False)
         self.start_touching = start_may_touch and not checker.pose_valid(self.start)
         if previous_push is None:
             self.incoming_control = np.array([np.nan, 0.0, 0.0])
