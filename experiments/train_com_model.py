@@ -14,6 +14,8 @@ architecture in ``--hidden``, two at a time; the smallest one whose validation l
 the lowest ships (the planner evaluates it thousands of times per plan). Its
 held-out error is scored on the test split of every centre's pushes, and the same pushes with the
 base object's own model for comparison. No benchmark object's centre is one of the training centres.
+The second step, ``python experiments/com_noise.py``, fits the noise model of planned pushes into the
+shipped file (the network stays as it is).
 """
 
 from __future__ import annotations
@@ -58,7 +60,8 @@ def readme_rows(name: str, model, base_metrics, base: str) -> str:
         f"centre of mass at {m['num_centres']} points over x {r[0, 0] * 100:+.2f}..{r[0, 1] * 100:+.2f} cm, "
         f"y {r[1, 0] * 100:+.2f}..{r[1, 1] * 100:+.2f} cm (split {m['split']['train']}/{m['split']['validation']}/"
         f"{m['split']['test']} over all of them, seed {m['split']['seed']}); made by `{m['made_by']}`. "
-        "`pokeplan run --model box_com` estimates the centre of mass while it executes (`pokeplan.conditioned`).", "",
+        "`pokeplan run --model box_com` estimates the centre of mass while it executes (`pokeplan.conditioned`); "
+        "`python experiments/com_noise.py` then fits the noise model of its estimate.", "",
         "| predictor, test split of all centres | translation error (mm) | angle error (rad) | SE(2) error (η = 0.5) |",
         "| --- | --- | --- | --- |",
         row("shipped model, told each push's centre", m["test_metrics"]),

@@ -15,10 +15,13 @@ and :meth:`ConditionedModel.at` gives the same network at another centre.
 
 :func:`com_posterior` estimates the centre from executed pushes (features F (n, 5), observed
 displacements Y (n, 3), object frame before the push, m and rad): a uniform prior over the
-trained range, and independent Gaussian errors per component whose standard deviations come
-from the model's own held-out errors (for a Gaussian, the mean absolute error of one component
-is sigma * sqrt(2 / pi), the mean length of a 2-D error sigma * sqrt(pi / 2)), evaluated on a
-grid over the range. It returns the posterior mean and covariance; the online adaptation
+trained range, and independent Gaussian errors per component, evaluated on a grid over the range.
+Their standard deviations are the file's noise model (:meth:`ConditionedModel.push_noise`): a
+line in the push distance fitted to the validation split's errors (a 2 cm push errs by about 2 mm,
+a 7 cm push by 6 mm), times a scale per component fitted on the pushes of planned runs
+(``experiments/com_noise.py``), which err more than random ones (about 1.6 times). Older files
+without one use the mean held-out errors (for a Gaussian, the mean absolute error of one component
+is sigma * sqrt(2 / pi), the mean length of a 2-D error sigma * sqrt(pi / 2)). It returns the posterior mean and covariance; the online adaptation
 (:mod:`pokeplan.adapt`, method ``latent``) plans with the network at the posterior mean. One
 push constrains the centre mostly across its line of push, so the mean moves only as far as
 the pushes so far say, instead of jumping to one point of a ridge.
@@ -39,7 +42,7 @@ from .model import (FORMAT_VERSION, ForwardModel, Metrics, ModelConfig, ModelErr
                     check_training_data, data_hash, encode_features, network_parts, split_indices, write_model_file)
 from .validate import integer, point, seed as validate_seed
 
-__all__ = ["ConditionedModel", "ConditionedFit", "fit_conditioned", "com_posterior"]
+__all__ = ["ConditionedModel", "ConditionedFit", "fit_conditioned", "fit_noise_model", "com_posterior"]
 
 LATENT = ("com_x", "com_y")
 GRID = 41  # points per axis of the posterior grid
@@ -77,6 +80,7 @@ class ConditionedModel(ForwardModel):
         if com_cov is None:  # uniform over the trained range
             com_cov = np.diag((self.com_range[:, 1] - self.com_range[:, 0]) ** 2 / 12.0)
         self.com_cov = _checked_cov(com_cov)
+        _check_noise_model(meta.get("noise_model"))
         w0, b0 = self.full_weights[0]
         u = 2.0 * (self.com - self.full_in_low[6:]) / self._span()[6:] - 1.0
         folded = (w0[:, :6], (b0.astype(float) + w0[:, 6:].astype(float) @ u).astype(np.float32))
@@ -181,6 +185,20 @@ class ConditionedModel(ForwardModel):
                 h = self._act(h)
         return h * self.out_scale + self.out_mean
 
+    def push_noise(self, features) -> np.ndarray:
+        """(n, 3) standard deviations (m, m, rad) of the error of each executed push of ``features``
+        (n, 5). With the file's noise model (``meta["noise_model"]``, :func:`fit_noise_model`):
+        ``planned_scale * (intercept + slope_per_m * d)`` per component, d the push distance (m);
+        without one (an older file), :meth:`noise` for every push."""
+        from .validate import push_features
+
+        f = push_features(features)
+        nm = self.meta.get("noise_model")
+        if nm is None:
+            return np.tile(self.noise(), (len(f), 1))
+        line = np.asarray(nm["intercept"], float) + f[:, 4:5] * np.asarray(nm["slope_per_m"], float)
+        return line * np.asarray(nm.get("planned_scale", (1.0, 1.0, 1.0)), float)
+
     def noise(self) -> np.ndarray:
         """(3,) standard deviations (m, m, rad) of one push's error, from the held-out mean errors."""
         m = self.meta.get("test_metrics") or {}
@@ -216,6 +234,46 @@ class ConditionedModel(ForwardModel):
         config, weights, rest = network_parts(tensors, meta, own_keys=("com", "com_cov", "latent"))
         return cls(weights, tensors["in_low"], tensors["in_high"], tensors["out_mean"], tensors["out_scale"], config,
                    rest, tensors["com_range"], meta.get("com"), meta.get("com_cov"))
+
+
+def _check_noise_model(nm) -> None:
+    """Raise ModelError unless ``nm`` is None or a noise model of :func:`fit_noise_model`."""
+    if nm is None:
+        return
+    try:
+        parts = [np.asarray(nm[k], float) for k in ("intercept", "slope_per_m")]
+        parts.append(np.asarray(nm.get("planned_scale", (1.0, 1.0, 1.0)), float))
+    except (AttributeError, KeyError, TypeError, ValueError):
+        raise ModelError("a conditioned model's noise_model must have three numbers 'intercept' and "
+                         "'slope_per_m' (and optionally 'planned_scale')") from None
+    a, b, c = parts
+    if any(v.shape != (3,) or not np.all(np.isfinite(v)) for v in parts) or np.any(a <= 0) or np.any(b < 0) \
+            or np.any(c <= 0):
+        raise ModelError("a conditioned model's noise_model must have three positive intercepts, three "
+                         "non-negative slopes and three positive planned scales")
+
+
+def fit_noise_model(errors, distances) -> dict:
+    """The noise model of held-out pushes: per component (x, y in m, angle in rad), the standard
+    deviation sigma(d) = intercept + slope * d of the error as a line in the push distance d (m),
+    fitted to the absolute errors by non-negative least squares (a Gaussian's mean absolute value is
+    sigma * sqrt(2 / pi)). ``errors`` (n, 3) are predicted minus observed displacements (the
+    angle wrapped), ``distances`` (n,). A push's error grows with how far it pushes (about 2 mm
+    at 2 cm, 6 mm at 7 cm for box_com), so a constant noise overweights long pushes and
+    underweights short ones."""
+    from scipy.optimize import nnls
+
+    e = np.abs(np.asarray(errors, float))
+    d = np.asarray(distances, float).reshape(-1)
+    if e.ndim != 2 or e.shape[1] != 3 or len(e) != len(d) or len(d) < 10 or np.ptp(d) <= 0:
+        raise InvalidArgument("fit_noise_model needs at least 10 errors (n, 3) with their push distances (n,), "
+                              "not all the same")
+    a = np.column_stack([np.ones_like(d), d])
+    coef = np.array([nnls(a, e[:, j])[0] for j in range(3)]) * math.sqrt(math.pi / 2)  # (3, 2)
+    # a line through 0 would call a zero-length push exact: at least a tenth of the component's mean sigma
+    intercept = np.maximum(coef[:, 0], 0.1 * math.sqrt(math.pi / 2) * np.mean(e, axis=0) + 1e-9)
+    return {"intercept": [float(v) for v in intercept], "slope_per_m": [float(v) for v in coef[:, 1]],
+            "pushes": int(len(d))}
 
 
 def _coms(coms) -> np.ndarray:
@@ -296,14 +354,18 @@ def fit_conditioned(features, coms, targets, config: ModelConfig | None = None, 
     model = ConditionedModel(weights, lo, hi, mean, scale, config, meta, com_range)
     test = Metrics.of(model.predict_at(features[te], coms[te]), targets[te], config.eta)
     model.meta["test_metrics"] = test.to_dict()
+    e = model.predict_at(features[va], coms[va]) - targets[va]
+    e[:, 2] = se2.wrap_angle(e[:, 2])
+    model.meta["noise_model"] = fit_noise_model(e, features[va, 4])  # on the validation split
     return ConditionedFit(model, c_tr, c_va, best_epoch, best, test, time.perf_counter() - t0, te)
 
 
 def com_posterior(model: ConditionedModel, features, observed, noise=None, grid: int = GRID):
     """Posterior mean (2,) and covariance (2, 2) of the centre of mass (m, object frame) given
     executed pushes ``features`` (n, 5) and their observed displacements ``observed`` (n, 3);
-    uniform prior over ``model.com_range``, Gaussian errors of std ``noise`` (3,) (m, m, rad;
-    default :meth:`ConditionedModel.noise`), on a ``grid`` x ``grid`` lattice."""
+    uniform prior over ``model.com_range``, independent Gaussian errors of std ``noise`` (3,)
+    (m, m, rad; default :meth:`ConditionedModel.push_noise`, each push's own), on a ``grid`` x
+    ``grid`` lattice."""
     if not isinstance(model, ConditionedModel):
         raise InvalidArgumentType(f"com_posterior needs a ConditionedModel, got {type(model).__name__}")
     grid = integer(grid, "grid", 3, 201)
@@ -323,9 +385,12 @@ def com_posterior(model: ConditionedModel, features, observed, noise=None, grid:
     if len(F) == 0:
         w = np.full(len(coms), 1.0 / len(coms))
     else:
-        sigma = model.noise() if noise is None else np.asarray(noise, float).reshape(-1)
-        if sigma.shape != (3,) or not np.all(np.isfinite(sigma)) or np.any(sigma <= 0):
-            raise InvalidArgument("noise must be three positive standard deviations (m, m, rad)")
+        if noise is None:
+            sigma = model.push_noise(F)  # (n, 3)
+        else:
+            sigma = np.asarray(noise, float).reshape(-1)
+            if sigma.shape != (3,) or not np.all(np.isfinite(sigma)) or np.any(sigma <= 0):
+                raise InvalidArgument("noise must be three positive standard deviations (m, m, rad)")
         e = model.predict_grid(F, coms) - Y[None]  # (G, n, 3)
         e[..., 2] = se2.wrap_angle(e[..., 2])
         log_lik = -0.5 * np.sum((e / sigma) ** 2, axis=(1, 2))
@@ -336,3 +401,4 @@ def com_posterior(model: ConditionedModel, features, observed, noise=None, grid:
     h = (r[:, 1] - r[:, 0]) / (grid - 1)  # the lattice's spacing: a posterior narrower than it keeps its width
     cov = (w[:, None] * d).T @ d + np.diag(h ** 2 / 12.0)
     return mean, cov
+

@@ -5,7 +5,7 @@ import pytest
 
 from pokeplan.adapt import AdaptOptions, OnlineAdapter, with_centre_of_mass
 from pokeplan.composite import fit_model
-from pokeplan.conditioned import ConditionedModel, com_posterior, fit_conditioned
+from pokeplan.conditioned import ConditionedModel, com_posterior, fit_conditioned, fit_noise_model
 from pokeplan.errors import InvalidArgument
 from pokeplan.model import ForwardModel, ModelConfig, load_model
 from pokeplan.objects import load_object
@@ -174,6 +174,8 @@ def _parts(model, tmp_path):
     (lambda t, m: m.update({"com": [0.2, 0.0]}), "outside the range"),
     (lambda t, m: m.update({"com_cov": [[1e-4, 0.0], [0.0, -1e-4]]}), "positive semi-definite"),
     (lambda t, m: t.update({"com_range": np.array([[-1.0, 1.0], [-0.01, 0.01]])}), "com_range"),
+    (lambda t, m: m.update({"noise_model": {"intercept": [0.001, 0.001]}}), "noise_model"),
+    (lambda t, m: m["noise_model"].update({"planned_scale": [1.0, -1.0, 1.0]}), "planned scales"),
 ])
 def test_a_damaged_conditioned_file_is_a_one_line_error(small, tmp_path, damage, message):
     from pokeplan.model import ModelError, write_model_file
@@ -204,3 +206,41 @@ def test_risk_planning_uses_the_centres_spread_and_other_adaptations_are_refused
         fit.model.with_output_correction(np.zeros((48, 3)), np.zeros(3))
     with pytest.raises(InvalidArgumentType, match="networks of the push alone"):
         CompositeModel(None, [fit.model], {})
+
+
+def test_the_noise_line_is_recovered_and_scales_each_pushs_noise(small, tmp_path):
+    """fit_noise_model finds the standard deviation's line in the push distance from absolute errors;
+    push_noise gives each push its own (times the planned scale), kept through the file; a file
+    without a noise model gives every push the mean held-out noise."""
+    rng = np.random.default_rng(3)
+    d = rng.uniform(0.01, 0.08, 20000)
+    a, b = np.array([0.0006, 0.0004, 0.006]), np.array([0.06, 0.075, 1.3])
+    nm = fit_noise_model(rng.normal(size=(len(d), 3)) * (a + d[:, None] * b), d)
+    assert np.allclose(nm["intercept"], a, rtol=0.25, atol=2e-4 * np.array([1, 1, 10]))
+    assert np.allclose(nm["slope_per_m"], b, rtol=0.05)
+    with pytest.raises(InvalidArgument, match="at least 10"):
+        fit_noise_model(np.zeros((5, 3)), np.ones(5))
+
+    spec, fit = small
+    model = fit.model
+    assert model.meta["noise_model"]["pushes"] == fit.model.meta["split"]["validation"]  # fitted on validation
+    f = spec.features(np.array([[0.3, 0.0, 0.02], [0.3, 0.0, 0.07]]))
+    scaled = ConditionedModel.from_parts(model.tensors(), {**model.meta, "config": model.config.to_dict(),
+                                                           "layers": len(model.full_weights),
+                                                           "noise_model": {**nm, "planned_scale": [2.0, 2.0, 2.0]}})
+    short, long = scaled.push_noise(f)
+    assert np.all(long > short) and np.allclose(short, 2.0 * (np.array(nm["intercept"]) + 0.02 * np.array(nm["slope_per_m"])))
+    assert np.allclose(load_model(scaled.save(tmp_path / "n.safetensors")).push_noise(f), scaled.push_noise(f))
+    meta = {k: v for k, v in scaled.meta.items() if k != "noise_model"}
+    old = ConditionedModel.from_parts(model.tensors(), {**meta, "config": model.config.to_dict(),
+                                                        "layers": len(model.full_weights)})
+    assert np.allclose(old.push_noise(f), np.tile(old.noise(), (2, 1)))
+
+
+def test_the_shipped_box_com_has_a_noise_model_fitted_on_planned_runs():
+    model = load_model("box_com")
+    nm = model.meta["noise_model"]
+    assert len(nm["planned_scale"]) == 3 and nm["planned_pushes"] > 100 and "com_noise.py" in nm["made_by"]
+    f = load_object("box_uniform").features(np.array([[0.3, 0.0, 0.02], [0.3, 0.0, 0.07]]))
+    short, long = model.push_noise(f)
+    assert np.all(long > 2.0 * short)  # a 7 cm push errs more than twice as much as a 2 cm one
