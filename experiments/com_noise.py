@@ -13,9 +13,8 @@ The second step of ``experiments/train_com_model.py``'s pipeline; it writes the 
    :func:`pokeplan.conditioned.fit_conditioned` fits it (a file trained before it gains it here).
 2. **Planned pushes:** boxes at ``--calibration-centres`` of the training centres (every k-th) run
    the bench's seeded "both" goals, planned with the model told the true centre (replanning by
-   prediction). Their pushes err more than random ones; the scale per component (the rms of the
-   errors in units of the line, the maximum-likelihood scale of a Gaussian) becomes the noise
-   model's ``planned_scale``.
+   prediction). The scale per component of their pushes' errors (the rms of the errors in units of
+   the line, the maximum-likelihood scale of a Gaussian) becomes the noise model's ``planned_scale``.
 3. **Diagnosis** on objects none of that saw (box_biased, box_corner and three fresh boxes as
    ``bench_adapt.py --fresh-centres 3 --seed EVAL_SEED`` draws them), the same oracle runs:
    - the errors in units of the old noise (the mean held-out error) and of the new one;
@@ -61,8 +60,9 @@ def run_one(job):
                        options=ExecutionOptions(max_pushes=25, replan="prediction"))
     poses = [rec.start] + [s.observed_pose for s in rec.steps]
     steps = len(rec.steps) - (rec.reason == "object_lost")
+    controls = np.array([np.asarray(s.push.control, float) for s in rec.steps[:steps]]).reshape(-1, 3)
     return {"object": spec.name, "com": list(spec.com_offset), "seed": seed,
-            "controls": [np.asarray(s.push.control, float).tolist() for s in rec.steps[:steps]],
+            "controls": controls.tolist(), "features": spec.features(controls).tolist(),
             "displacements": [se2.relative(poses[i], poses[i + 1]).tolist() for i in range(steps)]}
 
 
@@ -85,21 +85,23 @@ def centre_data(data_dir: Path, per_centre: int):
     return np.concatenate(f), np.concatenate(c), np.concatenate(d)
 
 
-def errors_of(model, spec, row):
-    """(features (n, 5), errors (n, 3)): the model at the run's true centre, predicted minus observed."""
+def errors_of(model, row):
+    """(features (n, 5), errors (n, 3), m and rad, object frame before each push): the model at the run's
+    true centre, predicted minus observed."""
     from pokeplan import se2
 
-    f = spec.features(np.array(row["controls"]))
+    f = np.array(row["features"]).reshape(-1, 5)
     e = model.predict_at(f, np.tile(row["com"], (len(f), 1))) - np.array(row["displacements"])
     e[:, 2] = se2.wrap_angle(e[:, 2])
     return f, e
 
 
 def correlations(runs) -> dict:
-    """Correlation per component of two pushes' standardised errors, in one run and in two runs of one
-    object, for contacts nearer than NEAR and farther than FAR; ``runs`` [(object, features, z)]."""
+    """Correlation per component of two pushes' standardised errors (the mean product over the mean square,
+    about zero mean), in one run and in two runs of one object, for contacts nearer than NEAR and farther
+    than FAR; ``runs`` [(object, features (n, 5), z (n, 3))]."""
     out = {}
-    var = np.concatenate([z for _, _, z in runs]).var(axis=0)
+    var = np.mean(np.concatenate([z for _, _, z in runs]) ** 2, axis=0)
     for label, same in (("same_run", True), ("other_run_same_object", False)):
         prods = {"near": [], "far": []}
         for i, (o1, f1, z1) in enumerate(runs):
@@ -118,8 +120,10 @@ def correlations(runs) -> dict:
 
 
 def estimate_errors(model, old_noise, runs_fy, rng, k_max: int = 6) -> dict:
-    """The centre's estimate after k pushes of each run: rms error (mm) and rms z per k, for the old
-    noise, the new one and synthetic observations; ``runs_fy`` [(true centre, features, observed)]."""
+    """The centre's estimate after k pushes of each run: rms error (mm) and rms z (z^2 = e' C^-1 e / 2, C
+    the posterior covariance) per k, for the old noise, the new one and synthetic observations;
+    ``runs_fy`` [(true centre (2,) m, features (n, 5), observed displacements (n, 3) m and rad, object
+    frame)]. A run of n pushes counts for k <= n only, so the runs behind each k thin out with k."""
     from pokeplan.conditioned import com_posterior
 
     acc = {}
@@ -167,8 +171,10 @@ def main():
     meta = model.meta
     per_centre = meta["num_samples"] // meta["num_centres"]
     f, c, d = centre_data(Path(args.data_dir), per_centre)
-    if len(f) != meta["num_samples"]:
-        raise SystemExit(f"{args.data_dir} holds {len(f)} pushes, the model was trained on {meta['num_samples']}")
+    from pokeplan.model import data_hash
+
+    if len(f) != meta["num_samples"] or data_hash(np.column_stack([f, c]), d) != meta.get("data_hash"):
+        raise SystemExit(f"{args.data_dir} does not hold the pushes {path} was trained on")
     _, va, _ = split_indices(len(f), meta["split"]["seed"])
     e = model.predict_at(f[va], c[va]) - d[va]
     e[:, 2] = se2.wrap_angle(e[:, 2])
@@ -191,14 +197,14 @@ def main():
     cal_rows = [r for r in rows if r["object"] in names and r["controls"]]
     ev_rows = [r for r in rows if r["object"] not in names and r["controls"]]
 
-    z_cal = np.concatenate([e / model.push_noise(f) for f, e in (errors_of(model, base, r) for r in cal_rows)])
+    z_cal = np.concatenate([e / model.push_noise(f) for f, e in (errors_of(model, r) for r in cal_rows)])
     scale = np.sqrt(np.mean(z_cal ** 2, axis=0))
     noise["planned_scale"] = [round(float(v), 4) for v in scale]
     noise["planned_pushes"] = int(len(z_cal))
-    noise["made_by"] = (f"python experiments/com_noise.py --model {args.model} --calibration-centres "
-                        f"{args.calibration_centres} --trials {args.trials} --seed {args.seed}")
+    noise["made_by"] = (f"python experiments/com_noise.py --model {args.model} --data-dir {args.data_dir} "
+                        f"--calibration-centres {args.calibration_centres} --trials {args.trials} --seed {args.seed}")
 
-    ev = [(r["object"], *errors_of(model, base, r)) for r in ev_rows]
+    ev = [(r["object"], *errors_of(model, r)) for r in ev_rows]
     z_old = np.concatenate([e / old_noise for _, _, e in ev])
     z_new = np.concatenate([e / model.push_noise(f) for _, f, e in ev])
     rng = np.random.default_rng([args.eval_seed, 31])
@@ -212,7 +218,7 @@ def main():
             "rms_z_new_noise": np.round(np.sqrt(np.mean(z_new ** 2, axis=0)), 3).tolist(),
             "correlations_new_noise": correlations([(o, f, e / model.push_noise(f)) for o, f, e in ev]),
             "estimate_after_k_pushes": estimate_errors(
-                model, old_noise, [(r["com"], *errors_of(model, base, r)[:1], np.array(r["displacements"]))
+                model, old_noise, [(r["com"], *errors_of(model, r)[:1], np.array(r["displacements"]))
                                    for r in ev_rows], rng),
         },
         "seconds": time.perf_counter() - t0,

@@ -30,8 +30,8 @@ to a file):
   those executed.
 - ``latent``: for a model conditioned on the centre of mass (:mod:`pokeplan.conditioned`,
   trained in simulation with the centre moved over a range): the posterior mean of the centre
-  given the window's pushes (uniform prior over the trained range, the model's own held-out
-  errors as the noise), and the same network at that centre. Planning costs what it cost.
+  given the window's pushes (uniform prior over the trained range, the model's own noise model,
+  :meth:`pokeplan.conditioned.ConditionedModel.push_noise`), and the same network at that centre. Planning costs what it cost.
 - ``auto`` (the default): ``latent`` for a conditioned model; for the others ``physics`` and
   ``last_layer`` side by side, and after each push the model
   (the start model, ``physics`` or ``last_layer``) whose one-step-ahead
@@ -71,7 +71,7 @@ class AdaptOptions:
     (limit-surface scale, pusher friction, centre of mass x and y in m).
     correction_scale, noise: (m, rad) prior std of the last-layer correction and
     the observation noise of a displacement (``latent`` takes its noise from the
-    conditioned model's own held-out errors instead). A larger noise, (7 mm, 0.09 rad), about
+    conditioned model's own noise model instead). A larger noise, (7 mm, 0.09 rad), about
     what is left of a planned push's error once the centre of mass is known, predicts
     the next push better (``experiments/adapt_replay.py``), but together with a tie
     rule favouring the adapted models it did not change the replans significantly

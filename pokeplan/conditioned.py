@@ -19,9 +19,9 @@ trained range, and independent Gaussian errors per component, evaluated on a gri
 Their standard deviations are the file's noise model (:meth:`ConditionedModel.push_noise`): a
 line in the push distance fitted to the validation split's errors (a 2 cm push errs by about 2 mm,
 a 7 cm push by 6 mm), times a scale per component fitted on the pushes of planned runs
-(``experiments/com_noise.py``), which err more than random ones (about 1.6 times). Older files
-without one use the mean held-out errors (for a Gaussian, the mean absolute error of one component
-is sigma * sqrt(2 / pi), the mean length of a 2-D error sigma * sqrt(pi / 2)). It returns the posterior mean and covariance; the online adaptation
+(``experiments/com_noise.py``; 1.03-1.15 for box_com). Older files without one use the mean
+held-out errors (for a Gaussian, the mean absolute error of one component is sigma * sqrt(2 / pi),
+the mean length of a 2-D error sigma * sqrt(pi / 2)). It returns the posterior mean and covariance; the online adaptation
 (:mod:`pokeplan.adapt`, method ``latent``) plans with the network at the posterior mean. One
 push constrains the centre mostly across its line of push, so the mean moves only as far as
 the pushes so far say, instead of jumping to one point of a ridge.
@@ -356,7 +356,10 @@ def fit_conditioned(features, coms, targets, config: ModelConfig | None = None, 
     model.meta["test_metrics"] = test.to_dict()
     e = model.predict_at(features[va], coms[va]) - targets[va]
     e[:, 2] = se2.wrap_angle(e[:, 2])
-    model.meta["noise_model"] = fit_noise_model(e, features[va, 4])  # on the validation split
+    try:  # on the validation split; without enough of it the model keeps the mean held-out noise
+        model.meta["noise_model"] = fit_noise_model(e, features[va, 4])
+    except InvalidArgument:
+        pass
     return ConditionedFit(model, c_tr, c_va, best_epoch, best, test, time.perf_counter() - t0, te)
 
 

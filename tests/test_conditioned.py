@@ -175,6 +175,7 @@ def _parts(model, tmp_path):
     (lambda t, m: m.update({"com_cov": [[1e-4, 0.0], [0.0, -1e-4]]}), "positive semi-definite"),
     (lambda t, m: t.update({"com_range": np.array([[-1.0, 1.0], [-0.01, 0.01]])}), "com_range"),
     (lambda t, m: m.update({"noise_model": {"intercept": [0.001, 0.001]}}), "noise_model"),
+    (lambda t, m: m.update({"noise_model": [1, 2, 3]}), "noise_model"),
     (lambda t, m: m["noise_model"].update({"planned_scale": [1.0, -1.0, 1.0]}), "planned scales"),
 ])
 def test_a_damaged_conditioned_file_is_a_one_line_error(small, tmp_path, damage, message):
@@ -216,10 +217,11 @@ def test_the_noise_line_is_recovered_and_scales_each_pushs_noise(small, tmp_path
     d = rng.uniform(0.01, 0.08, 20000)
     a, b = np.array([0.0006, 0.0004, 0.006]), np.array([0.06, 0.075, 1.3])
     nm = fit_noise_model(rng.normal(size=(len(d), 3)) * (a + d[:, None] * b), d)
-    assert np.allclose(nm["intercept"], a, rtol=0.25, atol=2e-4 * np.array([1, 1, 10]))
+    assert np.allclose(nm["intercept"], a, rtol=0.15)
     assert np.allclose(nm["slope_per_m"], b, rtol=0.05)
-    with pytest.raises(InvalidArgument, match="at least 10"):
-        fit_noise_model(np.zeros((5, 3)), np.ones(5))
+    for errors, distances in ((np.zeros((5, 3)), np.ones(5)), (np.zeros((20, 3)), np.full(20, 0.03))):
+        with pytest.raises(InvalidArgument, match="at least 10"):
+            fit_noise_model(errors, distances)
 
     spec, fit = small
     model = fit.model
@@ -231,16 +233,33 @@ def test_the_noise_line_is_recovered_and_scales_each_pushs_noise(small, tmp_path
     short, long = scaled.push_noise(f)
     assert np.all(long > short) and np.allclose(short, 2.0 * (np.array(nm["intercept"]) + 0.02 * np.array(nm["slope_per_m"])))
     assert np.allclose(load_model(scaled.save(tmp_path / "n.safetensors")).push_noise(f), scaled.push_noise(f))
-    meta = {k: v for k, v in scaled.meta.items() if k != "noise_model"}
-    old = ConditionedModel.from_parts(model.tensors(), {**meta, "config": model.config.to_dict(),
-                                                        "layers": len(model.full_weights)})
+    # the posterior weighs each push by its own noise unless the caller gives one for all
+    y = scaled.at((0.01, 0.0)).predict(f) + np.array([[0.002, -0.002, 0.03], [0.002, -0.002, 0.03]])
+    per_push = com_posterior(scaled, f, y)
+    assert not np.allclose(per_push[0], com_posterior(scaled, f, y, noise=scaled.noise())[0])
+    explicit = np.array([0.004, 0.004, 0.05])
+    assert np.allclose(com_posterior(scaled, f, y, noise=explicit)[0], com_posterior(old_model(scaled), f, y,
+                                                                                      noise=explicit)[0])
+    old = old_model(scaled)
     assert np.allclose(old.push_noise(f), np.tile(old.noise(), (2, 1)))
+
+
+def old_model(model):
+    """``model`` as a file without a noise model would give it."""
+    meta = {k: v for k, v in model.meta.items() if k != "noise_model"}
+    return ConditionedModel.from_parts(model.tensors(), {**meta, "config": model.config.to_dict(),
+                                                         "layers": len(model.full_weights)})
 
 
 def test_the_shipped_box_com_has_a_noise_model_fitted_on_planned_runs():
     model = load_model("box_com")
     nm = model.meta["noise_model"]
     assert len(nm["planned_scale"]) == 3 and nm["planned_pushes"] > 100 and "com_noise.py" in nm["made_by"]
+    import json
+    from pathlib import Path
+
+    record = Path(__file__).resolve().parents[1] / "experiments" / "results" / "com_noise.json"
+    assert json.loads(record.read_text())["results"]["noise_model"] == nm  # the committed run wrote this file
     f = load_object("box_uniform").features(np.array([[0.3, 0.0, 0.02], [0.3, 0.0, 0.07]]))
     short, long = model.push_noise(f)
     assert np.all(long > 2.0 * short)  # a 7 cm push errs more than twice as much as a 2 cm one
