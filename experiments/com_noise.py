@@ -114,8 +114,9 @@ def correlations(runs) -> dict:
                 prods["near"].append(prod[keep & (dist < NEAR)])
                 prods["far"].append(prod[keep & (dist > FAR)])
         for k, v in prods.items():
-            v = np.concatenate(v)
-            out[f"{label}_{k}"] = {"pairs": int(len(v)), "xyz": np.round(v.mean(axis=0) / var, 3).tolist()}
+            v = np.concatenate(v) if v else np.zeros((0, 3))
+            out[f"{label}_{k}"] = {"pairs": int(len(v)),
+                                   "xyz": np.round(v.mean(axis=0) / var, 3).tolist() if len(v) else None}
     return out
 
 
@@ -155,9 +156,8 @@ def main():
     args = ap.parse_args()
     if min(args.calibration_centres, args.trials, args.eval_trials, args.workers) < 1:
         raise SystemExit("--calibration-centres, --trials, --eval-trials and --workers must be at least 1")
-    from pokeplan import se2
     from pokeplan.bench import make_trials
-    from pokeplan.conditioned import fit_noise_model
+    from pokeplan.conditioned import noise_model_of
     from pokeplan.model import load_model, split_indices
     from pokeplan.objects import ObjectSpec, load_object
     from bench_adapt import fresh_boxes
@@ -176,9 +176,7 @@ def main():
     if len(f) != meta["num_samples"] or data_hash(np.column_stack([f, c]), d) != meta.get("data_hash"):
         raise SystemExit(f"{args.data_dir} does not hold the pushes {path} was trained on")
     _, va, _ = split_indices(len(f), meta["split"]["seed"])
-    e = model.predict_at(f[va], c[va]) - d[va]
-    e[:, 2] = se2.wrap_angle(e[:, 2])
-    noise = fit_noise_model(e, f[va, 4])
+    noise = noise_model_of(model, f[va], c[va], d[va])  # as fit_conditioned fits it
     model.meta["noise_model"] = noise  # the line alone while the calibration runs measure against it
 
     base = ObjectSpec.from_dict(meta["object"])
@@ -204,7 +202,7 @@ def main():
     noise["made_by"] = (f"python experiments/com_noise.py --model {args.model} --data-dir {args.data_dir} "
                         f"--calibration-centres {args.calibration_centres} --trials {args.trials} --seed {args.seed}")
 
-    ev = [(r["object"], *errors_of(model, r)) for r in ev_rows]
+    ev = [(r["object"], *errors_of(model, r)) for r in ev_rows]  # (object, features, errors), once per run
     z_old = np.concatenate([e / old_noise for _, _, e in ev])
     z_new = np.concatenate([e / model.push_noise(f) for _, f, e in ev])
     rng = np.random.default_rng([args.eval_seed, 31])
@@ -218,8 +216,8 @@ def main():
             "rms_z_new_noise": np.round(np.sqrt(np.mean(z_new ** 2, axis=0)), 3).tolist(),
             "correlations_new_noise": correlations([(o, f, e / model.push_noise(f)) for o, f, e in ev]),
             "estimate_after_k_pushes": estimate_errors(
-                model, old_noise, [(r["com"], *errors_of(model, r)[:1], np.array(r["displacements"]))
-                                   for r in ev_rows], rng),
+                model, old_noise, [(r["com"], f, np.array(r["displacements"])) for r, (_, f, _) in zip(ev_rows, ev)],
+                rng),
         },
         "seconds": time.perf_counter() - t0,
     }

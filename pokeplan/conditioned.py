@@ -42,7 +42,7 @@ from .model import (FORMAT_VERSION, ForwardModel, Metrics, ModelConfig, ModelErr
                     check_training_data, data_hash, encode_features, network_parts, split_indices, write_model_file)
 from .validate import integer, point, seed as validate_seed
 
-__all__ = ["ConditionedModel", "ConditionedFit", "fit_conditioned", "fit_noise_model", "com_posterior"]
+__all__ = ["ConditionedModel", "ConditionedFit", "fit_conditioned", "fit_noise_model", "noise_model_of", "com_posterior"]
 
 LATENT = ("com_x", "com_y")
 GRID = 41  # points per axis of the posterior grid
@@ -253,6 +253,14 @@ def _check_noise_model(nm) -> None:
                          "non-negative slopes and three positive planned scales")
 
 
+def noise_model_of(model: "ConditionedModel", features, coms, targets) -> dict:
+    """:func:`fit_noise_model` of ``model``'s errors on held-out pushes ``features`` (n, 5) made at the
+    centres ``coms`` (n, 2) (m) with displacements ``targets`` (n, 3) (m, rad, object frame)."""
+    e = model.predict_at(features, coms) - targets
+    e[:, 2] = se2.wrap_angle(e[:, 2])
+    return fit_noise_model(e, np.asarray(features)[:, 4])
+
+
 def fit_noise_model(errors, distances) -> dict:
     """The noise model of held-out pushes: per component (x, y in m, angle in rad), the standard
     deviation sigma(d) = intercept + slope * d of the error as a line in the push distance d (m),
@@ -354,10 +362,8 @@ def fit_conditioned(features, coms, targets, config: ModelConfig | None = None, 
     model = ConditionedModel(weights, lo, hi, mean, scale, config, meta, com_range)
     test = Metrics.of(model.predict_at(features[te], coms[te]), targets[te], config.eta)
     model.meta["test_metrics"] = test.to_dict()
-    e = model.predict_at(features[va], coms[va]) - targets[va]
-    e[:, 2] = se2.wrap_angle(e[:, 2])
     try:  # on the validation split; without enough of it the model keeps the mean held-out noise
-        model.meta["noise_model"] = fit_noise_model(e, features[va, 4])
+        model.meta["noise_model"] = noise_model_of(model, features[va], coms[va], targets[va])
     except InvalidArgument:
         pass
     return ConditionedFit(model, c_tr, c_va, best_epoch, best, test, time.perf_counter() - t0, te)

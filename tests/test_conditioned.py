@@ -227,9 +227,7 @@ def test_the_noise_line_is_recovered_and_scales_each_pushs_noise(small, tmp_path
     model = fit.model
     assert model.meta["noise_model"]["pushes"] == fit.model.meta["split"]["validation"]  # fitted on validation
     f = spec.features(np.array([[0.3, 0.0, 0.02], [0.3, 0.0, 0.07]]))
-    scaled = ConditionedModel.from_parts(model.tensors(), {**model.meta, "config": model.config.to_dict(),
-                                                           "layers": len(model.full_weights),
-                                                           "noise_model": {**nm, "planned_scale": [2.0, 2.0, 2.0]}})
+    scaled = with_noise_model(model, {**nm, "planned_scale": [2.0, 2.0, 2.0]})
     short, long = scaled.push_noise(f)
     assert np.all(long > short) and np.allclose(short, 2.0 * (np.array(nm["intercept"]) + 0.02 * np.array(nm["slope_per_m"])))
     assert np.allclose(load_model(scaled.save(tmp_path / "n.safetensors")).push_noise(f), scaled.push_noise(f))
@@ -238,15 +236,17 @@ def test_the_noise_line_is_recovered_and_scales_each_pushs_noise(small, tmp_path
     per_push = com_posterior(scaled, f, y)
     assert not np.allclose(per_push[0], com_posterior(scaled, f, y, noise=scaled.noise())[0])
     explicit = np.array([0.004, 0.004, 0.05])
-    assert np.allclose(com_posterior(scaled, f, y, noise=explicit)[0], com_posterior(old_model(scaled), f, y,
+    assert np.allclose(com_posterior(scaled, f, y, noise=explicit)[0], com_posterior(with_noise_model(scaled, None), f, y,
                                                                                       noise=explicit)[0])
-    old = old_model(scaled)
+    old = with_noise_model(scaled, None)
     assert np.allclose(old.push_noise(f), np.tile(old.noise(), (2, 1)))
 
 
-def old_model(model):
-    """``model`` as a file without a noise model would give it."""
+def with_noise_model(model, noise_model):
+    """``model`` as a file with ``noise_model`` (None: none, an older file) would give it."""
     meta = {k: v for k, v in model.meta.items() if k != "noise_model"}
+    if noise_model is not None:
+        meta["noise_model"] = noise_model
     return ConditionedModel.from_parts(model.tensors(), {**meta, "config": model.config.to_dict(),
                                                          "layers": len(model.full_weights)})
 
