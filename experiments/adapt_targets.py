@@ -2,7 +2,7 @@
 
 Usage (from the repository root):
     python experiments/adapt_targets.py experiments/results/bench_adapt_com_fresh.json
-        [--method auto+predict@box_com] [--baseline none] [--own box_uniform] [--out FILE.json]
+        [--method auto+predict@box_com] [--baseline none] [--own box_uniform] [--from-index K] [--out FILE.json]
 
 For every simulated object but ``--own``, with ``--method`` against ``--baseline`` (both in the file):
 
@@ -13,6 +13,9 @@ For every simulated object but ``--own``, with ``--method`` against ``--baseline
   runs the same seeded goals, so trial i of two objects is the same query);
 - the first plan's time (the same query for every method), the mean time per plan call (target: at
   most 1.3 times the baseline's) and the planning time per run, as ratios to the baseline's.
+
+``--from-index K`` (a ``bench_adapt.py --sequence`` result) keeps only the runs at place K or later in
+their sequence: with a ``+memory`` method, the runs that start from what K earlier runs learned.
 """
 
 from __future__ import annotations
@@ -38,13 +41,17 @@ def main():
     ap.add_argument("--method", default="auto+predict@box_com")
     ap.add_argument("--baseline", default="none")
     ap.add_argument("--own", default="box_uniform")
+    ap.add_argument("--from-index", type=int, default=0,
+                    help="only runs at this place or later in their sequence (bench_adapt.py --sequence)")
     ap.add_argument("--out", default=None, help="default: the result's name with _targets")
     args = ap.parse_args()
     try:
         data = json.loads(Path(args.result).read_text())["results"]
     except (OSError, ValueError, KeyError) as exc:
         raise SystemExit(f"error: cannot read {args.result}: {exc}") from None
-    rows = data["rows"]
+    rows = [r for r in data["rows"] if r.get("sequence_index", 0) >= args.from_index]
+    if not rows:
+        raise SystemExit(f"error: {args.result} has no runs at place {args.from_index} or later in a sequence")
     objects = sorted({r["object"] for r in rows} - {args.own})
     methods = {r["method"] for r in rows}
     for m in (args.method, args.baseline):
@@ -91,7 +98,7 @@ def main():
               f"x{e['plan_time_per_run_ratio']:.2f}")
     dest = args.out or str(Path(args.result).with_name(Path(args.result).stem + "_targets.json"))
     save(dest, {"source": args.result, "method": args.method, "baseline": args.baseline, "own": args.own,
-                "objects": out})
+                "from_index": args.from_index, "objects": out})
 
 
 if __name__ == "__main__":

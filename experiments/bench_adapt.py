@@ -3,8 +3,8 @@
 Usage (from the repository root):
     python experiments/bench_adapt.py [--trials 20] [--seed 0] [--workers 2] [--model box_uniform]
         [--objects box_uniform,box_biased,box_corner] [--fresh-centres 0]
-        [--methods none,auto,auto+predict,auto+predict@box_com] [--scene u_trap] [--risk 0] [--optimize-iterations N]
-        [--out experiments/results/bench_adapt.json]
+        [--methods none,auto,auto+predict,auto+predict@box_com,auto+predict+memory@box_com] [--sequence 1]
+        [--scene u_trap] [--risk 0] [--optimize-iterations N] [--out experiments/results/bench_adapt.json]
 
 Every object in ``--objects`` is simulated in PyBullet and planned for with ``--model`` (a model of
 the uniform box: box_biased and box_corner have their centre of mass elsewhere, which the model
@@ -17,11 +17,12 @@ adaptation; a ``+predict`` suffix replans with ``ExecutionOptions(replan="predic
 deviation keeps the plan while the rest of it, predicted from the observed pose by the adapted
 model, still reaches the goal; an ``@MODEL`` suffix plans with that model instead of ``--model``,
 e.g. ``auto+predict@box_com``, the model conditioned on the centre of mass, whose ``auto``
-adaptation estimates that centre) the same trials run, and the JSON
+adaptation estimates that centre; a ``+memory`` suffix carries what a run learned into the next run of
+the object, :mod:`pokeplan.memory`, within ``--sequence`` runs) the same trials run, and the JSON
 reports per object and method: success rate, pushes and replans per run (mean over all runs), planning
 time per (re)plan call, and the time of each run's first plan (the same query for every method, so it
 compares the planner's cost with each model; the mean per call also depends on how many short replans
-a method makes). ``--optimize-iterations N`` optimises every plan with that budget of extension
+a method makes; with ``--sequence`` also by each run's place in its sequence). ``--optimize-iterations N`` optimises every plan with that budget of extension
 attempts (``pokeplan run`` optimises every plan by default); without it the plans are first solutions.
 """
 
@@ -39,37 +40,52 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _results import save  # noqa: E402
 
 
-def run_one(job):
+def parse_variant(variant: str):
+    """(method, suffixes, model or None) of a --methods entry ``METHOD[+predict][+memory][@MODEL]``."""
+    head, _, model = variant.partition("@")
+    method, *suffixes = head.split("+")
+    return method, set(suffixes), model or None
+
+
+def run_sequence(job):
+    """The runs of one job: its queries one after another, for one object and method; a ``+memory``
+    method carries an :class:`pokeplan.memory.ObjectMemory` from each run to the next."""
     from pokeplan.adapt import AdaptOptions
     from pokeplan.bench import SCENE_PUSH_BUDGET, TOLERANCES, _planner_tolerance, simulate_run
     from pokeplan.execute import ExecutionOptions
+    from pokeplan.memory import ObjectMemory
+    from pokeplan.objects import load_object
 
-    obj, model, variant, goal, start, seed, scene, risk, optimize_iterations = job
+    obj, model, variant, queries, scene, risk, optimize_iterations = job
     name = obj if isinstance(obj, str) else obj.name
-    method, _, rule = variant.partition("@")[0].partition("+")
-    model = variant.partition("@")[2] or model
+    spec = load_object(obj) if isinstance(obj, str) else obj
+    method, suffixes, model_name = parse_variant(variant)
+    model = model_name or model
     budget = SCENE_PUSH_BUDGET if scene else 25
     if method == "oracle":  # the start model corrected to the simulated object's true centre of mass
         from pokeplan.adapt import with_centre_of_mass
         from pokeplan.model import load_model
-        from pokeplan.objects import load_object
 
-        model = with_centre_of_mass(load_model(model), load_object(obj).com_offset)
+        model = with_centre_of_mass(load_model(model), spec.com_offset)
     adapting = method not in ("none", "oracle")
     opts = ExecutionOptions(max_pushes=budget, adapt=adapting,
                             adapt_options=AdaptOptions(method=method) if adapting else None,
-                            replan="prediction" if rule == "predict" else "deviation",
+                            replan="prediction" if "predict" in suffixes else "deviation",
                             optimize="all" if optimize_iterations else None, optimize_iterations=optimize_iterations)
     tol = TOLERANCES["pushnet"]
-    rec = simulate_run(goal, start, obj, model, scene, "kayser", "both", seed=seed, success_tolerance=tol,
-                       plan_tolerance=_planner_tolerance("both", tol), options=opts,
-                       planner_options={"risk": risk} if risk else None)
-    calls = len(rec.plans)
-    return {"object": name, "method": variant, "seed": seed, "success": rec.success, "pushes": rec.num_pushes,
-            "replans": rec.num_replans, "plan_calls": calls,
-            "plan_time_per_call_s": sum(p.planning_time_s for p in rec.plans) / max(calls, 1),
-            "first_plan_time_s": rec.plans[0].planning_time_s if rec.plans else None,
-            "adaptation": rec.adaptation}
+    memory = ObjectMemory(spec, name) if "memory" in suffixes else None
+    rows = []
+    for k, (goal, start, seed) in enumerate(queries):
+        rec = simulate_run(goal, start, obj, model, scene, "kayser", "both", seed=seed, success_tolerance=tol,
+                           plan_tolerance=_planner_tolerance("both", tol), options=opts,
+                           planner_options={"risk": risk} if risk else None, memory=memory)
+        calls = len(rec.plans)
+        rows.append({"object": name, "method": variant, "seed": seed, "sequence_index": k, "success": rec.success,
+                     "pushes": rec.num_pushes, "replans": rec.num_replans, "plan_calls": calls,
+                     "plan_time_per_call_s": sum(p.planning_time_s for p in rec.plans) / max(calls, 1),
+                     "first_plan_time_s": rec.plans[0].planning_time_s if rec.plans else None,
+                     "adaptation": rec.adaptation})
+    return rows
 
 
 def fresh_boxes(n: int, seed: int) -> list:
@@ -105,6 +121,10 @@ def main():
     ap.add_argument("--optimize-iterations", type=int, default=None,
                     help="optimise every plan with this budget of extension attempts (as pokeplan run optimises "
                          "every plan by default); without it the plans are first solutions")
+    ap.add_argument("--sequence", type=int, default=1,
+                    help="run the trials in sequences of this many, one after another per object and method; a "
+                         "+memory method carries what each run learned (pokeplan.memory) into the next of its "
+                         "sequence")
     ap.add_argument("--out", default="experiments/results/bench_adapt.json")
     args = ap.parse_args()
     from pokeplan.adapt import ADAPT_METHODS
@@ -114,10 +134,14 @@ def main():
     objects += fresh_boxes(args.fresh_centres, args.seed)
     known = ("none", *ADAPT_METHODS, "oracle")
     for m in methods:
-        base, _, rule = m.partition("@")[0].partition("+")
-        if base not in known or rule not in ("", "predict"):
-            raise SystemExit(f"--methods: {m!r} is not one of {', '.join(known)} with an optional +predict "
-                             "and @MODEL")
+        base, suffixes, _ = parse_variant(m)
+        if base not in known or not suffixes <= {"predict", "memory"}:
+            raise SystemExit(f"--methods: {m!r} is not one of {', '.join(known)} with optional +predict, "
+                             "+memory and @MODEL")
+        if "memory" in suffixes and base in ("none", "oracle"):
+            raise SystemExit(f"--methods: {m!r}: +memory needs an adapting method (it is learned from)")
+    if args.sequence < 1:
+        raise SystemExit("--sequence must be at least 1")
     if args.optimize_iterations is not None and args.optimize_iterations < 1:
         raise SystemExit("--optimize-iterations must be at least 1")
     if args.scene:
@@ -126,12 +150,12 @@ def main():
     else:
         trials = make_trials(["both"], ["box_uniform"], args.trials, seed=args.seed)  # goals depend on seed, task, index only
         queries = [(t.goal, t.start, t.index) for t in trials]
-    jobs = [(o, args.model, m, g, s, seed, args.scene, args.risk, args.optimize_iterations)
-            for o in objects for m in methods
-            for g, s, seed in queries]
+    chunks = [queries[i:i + args.sequence] for i in range(0, len(queries), args.sequence)]
+    jobs = [(o, args.model, m, chunk, args.scene, args.risk, args.optimize_iterations)
+            for o in objects for m in methods for chunk in chunks]
     t0 = time.perf_counter()
     with mp.get_context("spawn").Pool(args.workers) as pool:
-        rows = pool.map(run_one, jobs, chunksize=1)
+        rows = [r for rs in pool.map(run_sequence, jobs, chunksize=1) for r in rs]
     summary = {}
     for o in (o if isinstance(o, str) else o.name for o in objects):
         for m in methods:
@@ -146,6 +170,11 @@ def main():
                                                     is not None] or [np.nan])),
             }
             s = summary[f"{o}|{m}"]
+            if args.sequence > 1:  # by the run's place in its sequence (a +memory method learns across them)
+                s["by_sequence_index"] = [
+                    {"runs": len(ri), "pushes_per_run": float(np.mean([r["pushes"] for r in ri])),
+                     "replans_per_run": float(np.mean([r["replans"] for r in ri]))}
+                    for k in range(args.sequence) if (ri := [r for r in rs if r["sequence_index"] == k])]
             print(f"{o:12s} {m:10s} success {s['success_pct']:5.1f}%  pushes {s['pushes_per_run']:5.2f}  "
                   f"replans {s['replans_per_run']:5.2f}  plan {s['plan_time_per_call_s'] * 1000:6.1f} ms/call, first "
                   f"{s['first_plan_time_s'] * 1000:6.1f} ms",

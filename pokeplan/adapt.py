@@ -134,6 +134,7 @@ class OnlineAdapter:
         self._features: list[np.ndarray] = []
         self._targets: list[np.ndarray] = []
         self.updates = 0
+        self.replayed = 0  # of the updates, pushes of earlier runs (replay)
         self.last_info: dict = {}
         if method == "auto":
             from dataclasses import replace
@@ -155,6 +156,19 @@ class OnlineAdapter:
         if self.method == "auto":
             return self._candidates["physics"].pushes
         return len(self._features)
+
+    def replay(self, features, displacements):
+        """Learn from pushes made before this run (features (n, 5), observed displacements (n, 3),
+        oldest first; e.g. an :class:`pokeplan.memory.ObjectMemory`'s), as if they had just been
+        executed; only the last ``window`` are used. Returns the adapted model."""
+        F = np.asarray(features, float).reshape(-1, 5)[-self.options.window:]
+        Y = np.asarray(displacements, float).reshape(-1, 3)[-self.options.window:]
+        if len(F) != len(Y):
+            raise InvalidArgument(f"replay needs as many displacements as pushes, got {len(Y)} and {len(F)}")
+        for f, y in zip(F, Y):
+            self.update(f, y)
+        self.replayed += len(F)
+        return self.model
 
     def update(self, features, displacement):
         """Add one executed push (features (5,), observed displacement (3,)); returns the adapted model."""
@@ -267,7 +281,8 @@ class OnlineAdapter:
 
     def summary(self) -> dict:
         """What adaptation did: method, updates, pushes in the window, the latest parameters."""
-        return {"method": self.method, "updates": self.updates, "window_pushes": self.pushes, **self.last_info}
+        return {"method": self.method, "updates": self.updates, "replayed": self.replayed,
+                "window_pushes": self.pushes, **self.last_info}
 
 
 def with_centre_of_mass(model, com) -> object:

@@ -120,7 +120,7 @@ def simulate_run(goal, start=(0.0, 0.0, 0.0), object_name: str | None = None, mo
                  plan_tolerance: tuple[float, float] | None = None,
                  options: ExecutionOptions | None = None, gui: bool = False,
                  on_frame: Callable[[np.ndarray], None] | None = None, planner_options: dict | None = None,
-                 pushnet=None, world=None, realism=None) -> RunRecord:
+                 pushnet=None, world=None, realism=None, memory=None) -> RunRecord:
     """One closed-loop run in a world made by the factory ``world`` (default: PyBullet; see
     :mod:`pokeplan.worlds`). The object is reset to ``start``; a world that cannot reset (a
     robot) starts where the object is. ``realism``: a :class:`pokeplan.worlds.realism.Realism`
@@ -138,7 +138,8 @@ def simulate_run(goal, start=(0.0, 0.0, 0.0), object_name: str | None = None, mo
             "omrcen" (Omrčen et al.'s retina network and inverse problem, :mod:`pokeplan.omrcen`).
         task: for GRP and Push-Net, which dimensions they work on. on_frame: receives an RGB frame
             after each push (worlds with ``render()`` only). pushnet: a Push-Net file or loaded
-            network for the Push-Net policies.
+            network for the Push-Net policies. memory: an :class:`pokeplan.memory.ObjectMemory` of
+            the simulated object for a planning policy with adaptation (:meth:`Executor.run`).
     Raises PokeplanError for a start pose in collision or an object the model's footprint does not fit.
     """
     from .collision import CollisionChecker
@@ -163,6 +164,8 @@ def simulate_run(goal, start=(0.0, 0.0, 0.0), object_name: str | None = None, mo
     if planner_options is not None and not isinstance(planner_options, dict):
         raise InvalidArgumentType(f"planner_options must be a dict of PlannerOptions fields, got "
                                   f"{type(planner_options).__name__}")
+    if memory is not None and policy not in PLANNING_POLICIES:
+        raise InvalidArgument(f"a memory is for the planning policies ({', '.join(PLANNING_POLICIES)}), not {policy}")
     if on_frame is not None and not callable(on_frame):
         raise InvalidArgumentType(f"on_frame must be a callable or None, got {type(on_frame).__name__}")
     net = None
@@ -215,7 +218,7 @@ def simulate_run(goal, start=(0.0, 0.0, 0.0), object_name: str | None = None, mo
             if policy in OPTIMIZING and options.optimize is None:
                 exec_options = replace(exec_options, optimize=OPTIMIZING[policy])
             ex = Executor(planner, sim.observe, sim.execute, exec_options)
-            return ex.run(goal, seed=seed)
+            return ex.run(goal, seed=seed, memory=memory)
         tol = success_tolerance or pt
         region_goal = np.asarray(goal.pose if overhang is not None else goal, float)
 

@@ -784,10 +784,13 @@ def plan(goal, overhang, com_margin, start, model_name, scene, planner_name, tim
               help="deviation: replan when the object leaves the plan by more than the thresholds; prediction: "
                    "then only if the rest of the plan, predicted by the (adapted) model, misses the goal.")
 @_contact_prior_option
+@click.option("--memory", "memory_path", type=click.Path(dir_okay=False), default=None,
+              help="This object's memory (JSON, made if missing): adaptation first learns from the pushes of "
+                   "its earlier runs, and this run's pushes are added to it. One file per physical object.")
 def run_cmd(goal, overhang, com_margin, start, object_name, model_name, scene, policy, scorer, pushnet_path, seed, max_pushes,
             position_threshold, orientation_threshold, position_tolerance, orientation_tolerance, plan_time_limit,
             as_json, plot, gui, record, world, noise, randomize, adapt, risk, optimize, optimize_time_limit,
-            optimize_iterations, replan, contact_prior):
+            optimize_iterations, replan, contact_prior, memory_path):
     """Push the object to --goal in closed loop (plan, follow, replan on deviation), in PyBullet or any --world."""
     from .bench import policy_name, simulate_run, simulated_object
     from .worlds.realism import parse_realism
@@ -823,13 +826,16 @@ def run_cmd(goal, overhang, com_margin, start, object_name, model_name, scene, p
         check_plot_path(plot, inputs, "--plot")
     if record:
         check_output(record, inputs, "--record")
+    memory = _open_memory(memory_path, object_name, model_name, adapt, policy, inputs) if memory_path else None
     rec = simulate_run(goal_pose, start_pose, object_name, model_name, sc, policy, "both", seed,
                        plan_tolerance=(position_tolerance, orientation_tolerance), options=options, gui=gui,
                        on_frame=frames.append if frames is not None else None, pushnet=pushnet_path, world=world,
                        realism=parse_realism(noise, randomize),
                        planner_options=({"risk": risk} if risk else {})
                        | ({"contact_prior": _contact_prior(contact_prior, model_name)}
-                          if contact_prior != "uniform" else {}) or None)
+                          if contact_prior != "uniform" else {}) or None, memory=memory)
+    if memory is not None:  # the run's observations are kept whatever its outcome
+        memory.save(memory_path, inputs=inputs)
     if record:
         from .plots import save_gif
 
@@ -838,9 +844,13 @@ def run_cmd(goal, overhang, com_margin, start, object_name, model_name, scene, p
         from .plots import plot_run
 
         plot_run(rec, sc, simulated_object(object_name, model_name), plot, inputs=inputs)
+    remembered = None if memory is None else {"path": str(memory_path), "pushes": len(memory), "runs": memory.runs}
     if as_json:
-        click.echo(json.dumps(rec.to_dict()))
+        click.echo(json.dumps(rec.to_dict() | ({"memory": remembered} if remembered else {})))
     else:
+        if remembered:
+            click.echo(f"memory {memory_path}: {len(memory)} pushes of {memory.runs} runs "
+                       f"(this run learned first from {rec.adaptation['replayed']})")
         click.echo(f"{rec.reason}: {rec.num_pushes} pushes, {rec.num_replans} replans, {rec.time_s:.1f} s; final pose "
                    f"({rec.final_pose[0]:+.3f}, {rec.final_pose[1]:+.3f}, {rec.final_pose[2]:+.3f})"
                    + (f" ({rec.message})" if rec.message else ""))
@@ -853,6 +863,21 @@ def run_cmd(goal, overhang, com_margin, start, object_name, model_name, scene, p
         sys.exit(4)
     if not rec.success:
         sys.exit(3)
+
+
+def _open_memory(path, object_name, model_name, adapt, policy, inputs):
+    """The run's :class:`pokeplan.memory.ObjectMemory`: the file's, or a new one when it does not exist."""
+    from .bench import PLANNING_POLICIES, simulated_object
+    from .files import check_output
+    from .memory import ObjectMemory
+
+    if not adapt or policy not in PLANNING_POLICIES:
+        raise PokeplanError("--memory is learned from by adaptation: use it with --adapt and --policy kayser")
+    spec = simulated_object(object_name, model_name)
+    check_output(path, inputs, "--memory")
+    if Path(path).exists():
+        return ObjectMemory.load(path, spec, label=spec.name)
+    return ObjectMemory(spec, spec.name)
 
 
 @main.command()

@@ -36,6 +36,7 @@ import numpy as np
 from . import se2
 from .errors import InvalidArgument, InvalidArgumentType
 from .adapt import AdaptOptions, OnlineAdapter
+from .memory import ObjectMemory
 from .objects import ObjectSpec, Push
 from .planner import GoalRegion, OverhangGoal, Plan, Planner, PlanningError
 from .search.problem import MAX_ITERATIONS
@@ -213,20 +214,31 @@ class Executor:
         o = self.planner.options
         return self.spec.push_at(pose, control, o.pusher_radius, o.clearance)
 
-    def run(self, goal, seed: int = 0) -> RunRecord:
+    def run(self, goal, seed: int = 0, memory: ObjectMemory | None = None) -> RunRecord:
         """Push the object to ``goal`` (a pose (3,), or an :class:`OverhangGoal` from
         ``planner.overhang_goal(edge, overhang)``); see :class:`RunRecord` for what comes back.
 
         With ``options.adapt`` the planner plans with the adapted model during the run
-        and gets its own model back at the end, whatever happens."""
+        and gets its own model back at the end, whatever happens. ``memory`` (an
+        :class:`pokeplan.memory.ObjectMemory` of this object, needs ``adapt``): the adapter
+        first learns from the pushes of earlier runs it holds, and the run adds its own
+        pushes to it (the caller saves it)."""
         model = self.planner.model
+        if memory is not None:
+            if not isinstance(memory, ObjectMemory):
+                raise InvalidArgumentType(f"memory must be an ObjectMemory, got {type(memory).__name__}")
+            if not self.options.adapt:
+                raise InvalidArgument("a memory is learned from by adaptation: run with ExecutionOptions(adapt=True)")
+            memory.check(self.spec)
         adapter = OnlineAdapter(model, self.options.adapt_options) if self.options.adapt else None
         try:
-            return self._run(goal, seed, adapter)
+            if memory is not None and len(memory):
+                self.planner.model = adapter.replay(memory.features, memory.displacements)
+            return self._run(goal, seed, adapter, memory)
         finally:
             self.planner.model = model
 
-    def _run(self, goal, seed: int, adapter) -> RunRecord:
+    def _run(self, goal, seed: int, adapter, memory=None) -> RunRecord:
         opt = self.options
         t0 = time.perf_counter()
         seed = validate.seed(seed)
@@ -267,6 +279,7 @@ class Executor:
             return p
 
         unplannable: list[str] = []
+        run_index = memory.runs if memory is not None else 0
         if region.contains(pose[None])[0]:
             return finish("goal_reached")
         plan = replan(pose)
@@ -306,8 +319,10 @@ class Executor:
                 scorer.advance(pose, plan.controls[i])  # the scorer's memory follows the executed pushes
             before, pose = pose, np.asarray(self.observe(), float)
             if adapter is not None:
-                self.planner.model = adapter.update(self.spec.features(plan.controls[i][None])[0],
-                                                    se2.relative(before, pose))
+                f, y = self.spec.features(plan.controls[i][None])[0], se2.relative(before, pose)
+                self.planner.model = adapter.update(f, y)
+                if memory is not None:
+                    memory.add(f, y, run_index)
             planned = expected[i + 1].copy()
             dp = float(math.hypot(pose[0] - planned[0], pose[1] - planned[1]))
             da = float(abs(se2.angle_difference(pose[2], planned[2])))
