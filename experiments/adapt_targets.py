@@ -49,6 +49,8 @@ def main():
         data = json.loads(Path(args.result).read_text())["results"]
     except (OSError, ValueError, KeyError) as exc:
         raise SystemExit(f"error: cannot read {args.result}: {exc}") from None
+    if args.from_index < 0:
+        raise SystemExit("error: --from-index must be 0 or more")
     rows = [r for r in data["rows"] if r.get("sequence_index", 0) >= args.from_index]
     if not rows:
         raise SystemExit(f"error: {args.result} has no runs at place {args.from_index} or later in a sequence")

@@ -142,6 +142,9 @@ def main():
             raise SystemExit(f"--methods: {m!r}: +memory needs an adapting method (it is learned from)")
     if args.sequence < 1:
         raise SystemExit("--sequence must be at least 1")
+    if args.sequence < 2 and any("memory" in parse_variant(m)[1] for m in methods):
+        raise SystemExit("--methods: +memory carries a run's pushes to the next of its sequence: give --sequence 2 "
+                         "or more")
     if args.optimize_iterations is not None and args.optimize_iterations < 1:
         raise SystemExit("--optimize-iterations must be at least 1")
     if args.scene:
@@ -174,7 +177,7 @@ def main():
                 s["by_sequence_index"] = [
                     {"runs": len(ri), "pushes_per_run": float(np.mean([r["pushes"] for r in ri])),
                      "replans_per_run": float(np.mean([r["replans"] for r in ri]))}
-                    for k in range(args.sequence) if (ri := [r for r in rs if r["sequence_index"] == k])]
+                    | {"index": k} for k in range(args.sequence) if (ri := [r for r in rs if r["sequence_index"] == k])]
             print(f"{o:12s} {m:10s} success {s['success_pct']:5.1f}%  pushes {s['pushes_per_run']:5.2f}  "
                   f"replans {s['replans_per_run']:5.2f}  plan {s['plan_time_per_call_s'] * 1000:6.1f} ms/call, first "
                   f"{s['first_plan_time_s'] * 1000:6.1f} ms",

@@ -158,16 +158,19 @@ class OnlineAdapter:
         return len(self._features)
 
     def replay(self, features, displacements):
-        """Learn from pushes made before this run (features (n, 5), observed displacements (n, 3),
-        oldest first; e.g. an :class:`pokeplan.memory.ObjectMemory`'s), as if they had just been
-        executed; only the last ``window`` are used. Returns the adapted model."""
-        F = np.asarray(features, float).reshape(-1, 5)[-self.options.window:]
-        Y = np.asarray(displacements, float).reshape(-1, 3)[-self.options.window:]
+        """Learn from pushes made before this run, as if they had just been executed: features (n, 5)
+        ⟨x_p, y_p, α_p, β_p, d_p⟩ and observed displacements (n, 3) (object frame before each push:
+        m, m, rad), oldest first (e.g. an :class:`pokeplan.memory.ObjectMemory`'s). Only the last
+        ``window`` are used; non-finite rows are skipped, as in :meth:`update`. Returns the adapted model."""
+        F, Y = np.asarray(features, float), np.asarray(displacements, float)
+        if F.ndim != 2 or F.shape[1] != 5 or Y.ndim != 2 or Y.shape[1] != 3:
+            raise InvalidArgument(f"replay needs features (n, 5) and displacements (n, 3), got {F.shape} and {Y.shape}")
         if len(F) != len(Y):
             raise InvalidArgument(f"replay needs as many displacements as pushes, got {len(Y)} and {len(F)}")
-        for f, y in zip(F, Y):
+        before = self.updates
+        for f, y in zip(F[-self.options.window:], Y[-self.options.window:]):
             self.update(f, y)
-        self.replayed += len(F)
+        self.replayed += self.updates - before
         return self.model
 
     def update(self, features, displacement):
@@ -280,7 +283,8 @@ class OnlineAdapter:
         return CompositeModel(base.prior, [corrected(m, err) for m in nets], base.meta)
 
     def summary(self) -> dict:
-        """What adaptation did: method, updates, pushes in the window, the latest parameters."""
+        """What adaptation did: method, updates (the pushes learned from, ``replayed`` ones of earlier
+        runs included), pushes in the window, the latest parameters."""
         return {"method": self.method, "updates": self.updates, "replayed": self.replayed,
                 "window_pushes": self.pushes, **self.last_info}
 

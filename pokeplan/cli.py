@@ -826,16 +826,34 @@ def run_cmd(goal, overhang, com_margin, start, object_name, model_name, scene, p
         check_plot_path(plot, inputs, "--plot")
     if record:
         check_output(record, inputs, "--record")
-    memory = _open_memory(memory_path, object_name, model_name, adapt, policy, inputs) if memory_path else None
-    rec = simulate_run(goal_pose, start_pose, object_name, model_name, sc, policy, "both", seed,
-                       plan_tolerance=(position_tolerance, orientation_tolerance), options=options, gui=gui,
-                       on_frame=frames.append if frames is not None else None, pushnet=pushnet_path, world=world,
-                       realism=parse_realism(noise, randomize),
-                       planner_options=({"risk": risk} if risk else {})
-                       | ({"contact_prior": _contact_prior(contact_prior, model_name)}
-                          if contact_prior != "uniform" else {}) or None, memory=memory)
-    if memory is not None:  # the run's observations are kept whatever its outcome
-        memory.save(memory_path, inputs=inputs)
+    memory = (_open_memory(memory_path, object_name, model_name, adapt, policy, inputs + [p for p in (plot, record) if p])
+              if memory_path else None)
+    remembered_before = len(memory) if memory is not None else 0
+
+    def save_memory():
+        """Write the memory when the run added pushes; a PokeplanError (one line) when it cannot."""
+        if memory is not None and len(memory) != remembered_before:
+            memory.save(memory_path, inputs=inputs)
+
+    try:
+        rec = simulate_run(goal_pose, start_pose, object_name, model_name, sc, policy, "both", seed,
+                           plan_tolerance=(position_tolerance, orientation_tolerance), options=options, gui=gui,
+                           on_frame=frames.append if frames is not None else None, pushnet=pushnet_path, world=world,
+                           realism=parse_realism(noise, randomize),
+                           planner_options=({"risk": risk} if risk else {})
+                           | ({"contact_prior": _contact_prior(contact_prior, model_name)}
+                              if contact_prior != "uniform" else {}) or None, memory=memory)
+    except BaseException:  # a run that fails part-way (a lost track, Ctrl-C) keeps the pushes it observed
+        try:
+            save_memory()
+        except PokeplanError:
+            pass  # the run's own error is the one to report
+        raise
+    memory_error = None
+    try:
+        save_memory()  # before the plot and the recording, so that their failure cannot lose it
+    except PokeplanError as exc:
+        memory_error = exc  # reported after the run's own result
     if record:
         from .plots import save_gif
 
@@ -859,6 +877,8 @@ def run_cmd(goal, overhang, com_margin, start, object_name, model_name, scene, p
             click.echo(f"{i + 1:3d} observed ({o[0]:+.3f}, {o[1]:+.3f}, {o[2]:+.3f})  planned ({pl[0]:+.3f}, "
                        f"{pl[1]:+.3f}, {pl[2]:+.3f})" + (f"  replanned: {st.why}" if st.replanned else
                                                          f"  {st.why}" if st.why else ""))
+    if memory_error is not None:
+        raise memory_error
     if rec.reason == "object_lost":
         sys.exit(4)
     if not rec.success:
@@ -875,9 +895,11 @@ def _open_memory(path, object_name, model_name, adapt, policy, inputs):
         raise PokeplanError("--memory is learned from by adaptation: use it with --adapt and --policy kayser")
     spec = simulated_object(object_name, model_name)
     check_output(path, inputs, "--memory")
-    if Path(path).exists():
-        return ObjectMemory.load(path, spec, label=spec.name)
-    return ObjectMemory(spec, spec.name)
+    if not Path(path).exists():
+        return ObjectMemory(spec, spec.name)
+    memory = ObjectMemory.load(path, spec, label=spec.name)
+    memory.label = memory.label or spec.name  # an unlabelled memory (made in Python) becomes this object's
+    return memory
 
 
 @main.command()

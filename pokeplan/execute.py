@@ -232,8 +232,6 @@ class Executor:
             memory.check(self.spec)
         adapter = OnlineAdapter(model, self.options.adapt_options) if self.options.adapt else None
         try:
-            if memory is not None and len(memory):
-                self.planner.model = adapter.replay(memory.features, memory.displacements)
             return self._run(goal, seed, adapter, memory)
         finally:
             self.planner.model = model
@@ -249,6 +247,8 @@ class Executor:
             region, target = GoalRegion(tuple(goal), *self.goal_tolerances), goal
         start = self.observe()
         pose = start
+        if memory is not None and len(memory):  # what earlier runs of the object learned, before the first plan
+            self.planner.model = adapter.replay(memory.features, memory.displacements)
         steps: list[Step] = []
         plans: list[Plan] = []
 
@@ -279,7 +279,7 @@ class Executor:
             return p
 
         unplannable: list[str] = []
-        run_index = memory.runs if memory is not None else 0
+        run_index = memory.next_run if memory is not None else 0
         if region.contains(pose[None])[0]:
             return finish("goal_reached")
         plan = replan(pose)

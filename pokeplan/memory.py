@@ -14,7 +14,8 @@ replays them (a change of model or adaptation method loses nothing), and the
 adapter's ``window`` (its last pushes) bounds how many it uses. The footprint is
 checked, the object is not (a real robot cannot tell two boxes apart): keep one
 memory per physical object. ``label`` names that object (the CLI stores the
-simulated object's name and refuses another's memory).
+simulated object's name, refuses another's memory and claims an unlabelled one).
+It keeps the last ``MAX_REMEMBERED`` pushes (the largest window).
 
 File: JSON, ``{"format": 1, "label", "footprint": vertices (M, 2) m, "pushes":
 [{"run", "features" (5,), "displacement" (3,)}, ...]}``, written atomically.
@@ -35,6 +36,7 @@ __all__ = ["ObjectMemory", "ObjectMemoryError", "MEMORY_FORMAT"]
 
 MEMORY_FORMAT = 1
 MAX_MEMORY_BYTES = 64 * 1024 * 1024
+MAX_REMEMBERED = 10_000  # pushes kept (the largest adaptation window); older ones are dropped
 
 
 class ObjectMemoryError(PokeplanError):
@@ -54,6 +56,8 @@ class ObjectMemory:
             raise InvalidArgumentType(f"spec must be an ObjectSpec, got {type(spec).__name__}")
         if not isinstance(label, str):
             raise InvalidArgumentType(f"label must be a string, got {type(label).__name__}")
+        if len(label) > 200:
+            raise InvalidArgument(f"label must be at most 200 characters, got {len(label)}")
         self.footprint = np.array(spec.contour.vertices, float)
         self.label = label
         self._features: list[np.ndarray] = []
@@ -65,7 +69,12 @@ class ObjectMemory:
 
     @property
     def runs(self) -> int:
-        """How many runs added pushes."""
+        """How many runs added the remembered pushes."""
+        return len(set(self._runs))
+
+    @property
+    def next_run(self) -> int:
+        """The run index the next run's pushes get (one more than the last's)."""
         return (max(self._runs) + 1) if self._runs else 0
 
     @property
@@ -80,25 +89,31 @@ class ObjectMemory:
 
     def fits(self, spec: ObjectSpec, atol: float = 1e-6) -> bool:
         """True when ``spec`` has this memory's footprint."""
-        v = spec.contour.vertices
+        return self._same_footprint(spec.contour.vertices, atol)
+
+    def _same_footprint(self, vertices, atol: float = 1e-6) -> bool:
+        v = np.asarray(vertices, float)
         return v.shape == self.footprint.shape and bool(np.allclose(v, self.footprint, atol=atol))
 
     def check(self, spec: ObjectSpec) -> None:
         """InvalidArgument unless ``spec`` has this memory's footprint."""
         if not self.fits(spec):
-            raise InvalidArgument(f"the memory{' of ' + self.label if self.label else ''} holds pushes of a "
+            raise InvalidArgument(f"the memory{' of ' + repr(self.label)[:60] if self.label else ''} holds pushes of a "
                                   f"footprint ({len(self.footprint)} vertices) other than that of {spec.name!r}")
 
     def add(self, features, displacement, run: int | None = None) -> bool:
-        """Remember one push (features (5,), displacement (3,)); ``run`` defaults to a new run after
-        the last. Returns False (and remembers nothing) for non-finite values (a lost track)."""
+        """Remember one push: features (5,) ⟨x_p, y_p, α_p, β_p, d_p⟩ (object frame, m and rad) and the
+        observed displacement (3,) (object frame before the push: m, m, rad); ``run`` defaults to
+        :attr:`next_run`. Returns False (and remembers nothing) for non-finite values (a lost track)."""
         f = np.asarray(features, float).reshape(5)
         y = np.asarray(displacement, float).reshape(3)
         if not (np.all(np.isfinite(f)) and np.all(np.isfinite(y))):
             return False
+        self._runs.append(self.next_run if run is None else int(run))
         self._features.append(f)
         self._displacements.append(y)
-        self._runs.append(self.runs if run is None else int(run))
+        if len(self._features) > MAX_REMEMBERED:
+            del self._features[0], self._displacements[0], self._runs[0]
         return True
 
     # --- files -----------------------------------------------------------------------------------
@@ -128,8 +143,8 @@ class ObjectMemory:
             raise ObjectMemoryError(f"memory {path} is not JSON (not a pokeplan memory file?)") from None
         mem = cls._from_dict(d, spec, f"memory {path}")
         if label is not None and mem.label and label and mem.label != label:
-            raise ObjectMemoryError(f"memory {path} holds pushes of {mem.label!r}, not {label!r}; keep one memory "
-                               "per object")
+            raise ObjectMemoryError(f"memory {path} holds pushes of {mem.label!r:.60}, not {label!r:.60}; keep one "
+                                    "memory per object")
         return mem
 
     @classmethod
@@ -140,12 +155,14 @@ class ObjectMemory:
             raise ObjectMemoryError(f"{where} has format {d.get('format')!r:.20}; this pokeplan reads format "
                                f"{MEMORY_FORMAT}")
         label = d.get("label", "")
-        mem = cls(spec, label if isinstance(label, str) else "")
+        if not isinstance(label, str) or len(label) > 200:
+            raise ObjectMemoryError(f"{where}: the label must be a string of at most 200 characters")
+        mem = cls(spec, label)
         try:
             fp = np.asarray(d["footprint"], float)
         except (TypeError, ValueError):
             raise ObjectMemoryError(f"{where}: the footprint is not a list of (x, y) vertices") from None
-        if not (fp.shape == mem.footprint.shape and np.allclose(fp, mem.footprint, atol=1e-6)):
+        if not mem._same_footprint(fp):
             raise ObjectMemoryError(f"{where} holds pushes of a footprint other than that of {spec.name!r}")
         pushes = d["pushes"]
         if not isinstance(pushes, list):
@@ -154,11 +171,12 @@ class ObjectMemory:
             try:
                 f = np.asarray(p["features"], float).reshape(5)
                 y = np.asarray(p["displacement"], float).reshape(3)
-                run = int(p["run"])
-            except (TypeError, ValueError, KeyError, IndexError):
+                run = p["run"]
+            except (TypeError, ValueError, KeyError, IndexError, OverflowError):
                 raise ObjectMemoryError(f"{where}: push {i} needs run, features (5 numbers) and displacement "
-                                   "(3 numbers)") from None
-            if not (np.all(np.isfinite(f)) and np.all(np.isfinite(y))) or run < 0:
-                raise ObjectMemoryError(f"{where}: push {i} has a non-finite value or a negative run")
-            mem.add(f, y, run)
+                                        "(3 numbers)") from None
+            if not (isinstance(run, int) and not isinstance(run, bool) and 0 <= run < 2 ** 62):
+                raise ObjectMemoryError(f"{where}: push {i}'s run must be a whole number from 0")
+            if not mem.add(f, y, run):
+                raise ObjectMemoryError(f"{where}: push {i} has a non-finite value")
         return mem

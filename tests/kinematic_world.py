@@ -9,6 +9,8 @@ simple enough to reason about. Leaving the table raises ObjectLost.
 Factories (``tests/kinematic_world.py:NAME`` on the command line):
     make_world   a simulator: reset puts the object anywhere
     make_robot   a "robot": one instance only, reset raises ResetUnavailable
+    make_losing_tracker  a simulator whose tracker loses the object after two pushes
+                 (observe returns NaN from then on)
 """
 
 from __future__ import annotations
@@ -74,3 +76,12 @@ def make_robot(spec, scene=None, seed=0, gui=False):
 
 
 make_robot.single_instance = True
+
+
+class _LosingTracker(KinematicWorld):
+    def observe(self) -> np.ndarray:
+        return np.full(3, np.nan) if self.pushes >= 2 else self.pose.copy()
+
+
+def make_losing_tracker(spec, scene=None, seed=0, gui=False):
+    return _LosingTracker(spec)

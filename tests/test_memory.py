@@ -46,6 +46,10 @@ def test_a_memory_round_trips_and_skips_lost_tracks(tmp_path):
     (json.dumps({"format": 1, "footprint": "x", "pushes": []}), "footprint"),
     ("FOOTPRINT", "push 0 needs run, features"),
     ("NAN", "non-finite"),
+    ('RUN:1e999', "whole number"),
+    ("RUN:0.5", "whole number"),
+    ('RUN:"0"', "whole number"),
+    ("LABEL", "label must be a string"),
 ])
 def test_a_damaged_memory_is_a_one_line_error(tmp_path, content, message):
     spec, f, y = _pushes(1)
@@ -54,6 +58,11 @@ def test_a_damaged_memory_is_a_one_line_error(tmp_path, content, message):
         content = json.dumps(good | {"pushes": [{"run": 0, "features": [1, 2]}]})
     elif content == "NAN":
         content = json.dumps(good | {"pushes": [{"run": 0, "features": [0.0] * 5, "displacement": [0.0, 0.0, 1e999]}]})
+    elif content.startswith("RUN:"):
+        push = '{"run": %s, "features": [0, 0, 0, 0, 0.02], "displacement": [0, 0, 0]}' % content[4:]
+        content = json.dumps(good | {"pushes": []})[:-3] + "[" + push + "]}"
+    elif content == "LABEL":
+        content = json.dumps(good | {"label": 7})
     path = tmp_path / "m.json"
     path.write_text(content)
     with pytest.raises(ObjectMemoryError, match=message) as exc:
@@ -77,18 +86,34 @@ def test_replay_is_the_same_as_learning_push_by_push():
     latent centre of box_com and the physics and last-layer choice of the uniform box's network);
     only the last ``window`` pushes are replayed."""
     spec, f, y = _pushes(12, seed=1)
+    full = {}
     for name in ("box_com", "box_uniform"):
         model = load_model(name)
-        one = OnlineAdapter(model)
+        one = full[name] = OnlineAdapter(model)
         for fi, yi in zip(f, y):
             one.update(fi, yi)
         two = OnlineAdapter(model)
         two.replay(f, y)
         assert two.replayed == 12 and two.updates == 12
         assert np.allclose(one.model.predict(f), two.model.predict(f), atol=1e-12)
-    short = OnlineAdapter(load_model("box_com"), AdaptOptions(window=4))
-    short.replay(f, y)
-    assert short.replayed == 4 and short.pushes == 4
+    for name in ("box_com", "box_uniform"):  # a window shorter than the memory: the last pushes only
+        short = OnlineAdapter(load_model(name), AdaptOptions(window=4))
+        short.replay(f, y)
+        last = OnlineAdapter(load_model(name), AdaptOptions(window=4))
+        for fi, yi in zip(f[-4:], y[-4:]):
+            last.update(fi, yi)
+        assert short.replayed == 4 and short.pushes == 4
+        assert np.allclose(short.model.predict(f), last.model.predict(f), atol=1e-12)
+    # the latent centre from 4 pushes is not the one from 12
+    assert not np.allclose(short.model.predict(f), full["box_com"].model.predict(f), atol=1e-6)
+    bad = OnlineAdapter(load_model("box_com"))
+    with pytest.raises(InvalidArgument, match="as many displacements"):
+        bad.replay(f, y[:5])
+    with pytest.raises(InvalidArgument, match=r"features \(n, 5\)"):
+        bad.replay(f.reshape(-1), y)
+    y_lost = y.copy()
+    y_lost[3] = np.nan  # a lost track is skipped, as in update
+    assert bad.replay(f, y_lost) is bad.model and bad.replayed == 11
 
 
 def test_the_next_run_starts_from_what_the_last_one_learned_in_pybullet():
@@ -149,3 +174,22 @@ def test_run_memory_on_the_command_line(tmp_path):
         res = _run(*args)
         assert res.exit_code == 2 and message in res.output and len(res.output.strip().splitlines()) == 1
         assert path.read_bytes() == kept
+
+
+def test_run_memory_keeps_a_failed_runs_pushes_and_claims_an_unlabelled_file(tmp_path):
+    """A run whose tracker loses the object after two pushes is a one-line error, and the memory
+    keeps the push observed before; an unlabelled memory made in Python becomes the run's object's;
+    the memory cannot be the plot's file."""
+    from pathlib import Path
+
+    world = str(Path(__file__).with_name("kinematic_world.py")) + ":make_losing_tracker"
+    path = tmp_path / "box.json"
+    ObjectMemory(load_object("box_uniform")).save(path)  # no label
+    res = _run("run", "--goal", "0.3,0.1,90deg", "--world", world, "--memory", path)
+    assert res.exit_code == 2 and len(res.output.strip().splitlines()) == 1, res.output
+    back = ObjectMemory.load(path, load_object("box_uniform"))
+    assert len(back) == 1 and back.label == "box_uniform" and back.runs == 1
+    same = tmp_path / "run.png"
+    res = _run("run", "--goal", "0.3,0.1,90deg", "--memory", same, "--plot", same)
+    assert res.exit_code == 2 and "--memory" in res.output and not same.exists()
+    assert len(ObjectMemory.load(path, load_object("box_uniform"))) == 1
