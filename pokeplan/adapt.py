@@ -41,7 +41,8 @@ to a file):
   explain) is not used.
 
 Displacements are in the object frame before the push (m, rad), as the models
-predict them.
+predict them. :meth:`OnlineAdapter.replay` learns from pushes of earlier runs
+(an object's memory, :mod:`pokeplan.memory`) before a run's first plan.
 """
 
 from __future__ import annotations

@@ -10,6 +10,8 @@ the rest of the plan's pushes are predicted from the observed pose (with the
 adapted model when the run adapts), and the plan is kept, its expected poses
 updated, when those predictions stay collision-free and end in the run's
 success region; only a plan the model says no longer succeeds is replanned.
+``run(goal, memory=...)`` starts the run's adaptation from the pushes of the
+object's earlier runs and adds this run's (:mod:`pokeplan.memory`).
 
 Pushes are object-centric: the next control (s, beta, d) of the plan is
 applied to the object where it *is* (the observed pose), not where the plan
