@@ -885,6 +885,44 @@ def run_cmd(goal, overhang, com_margin, start, object_name, model_name, scene, p
         sys.exit(3)
 
 
+@main.command("memory")
+@click.argument("path", type=click.Path(dir_okay=False))
+@click.option("--model", "model_name", default="box_uniform", show_default=True,
+              help="The model whose adaptation reads the memory (its object's footprint is checked).")
+@click.option("--json", "as_json", is_flag=True, help="Print as JSON.")
+def memory_cmd(path, model_name, as_json):
+    """What an object's memory (``run --memory``) holds, and what --model's adaptation learns from it."""
+    from .adapt import OnlineAdapter
+    from .bench import simulated_object
+    from .memory import ObjectMemory
+    from .model import load_model
+
+    if not Path(path).is_file():
+        raise PokeplanError(f"memory {path} does not exist (pokeplan run --memory makes it)")
+    model = load_model(model_name)
+    memory = ObjectMemory.load(path, simulated_object(None, model))
+    adapter = OnlineAdapter(model)
+    adapter.replay(memory.features, memory.displacements)
+    info = {"path": str(path), "label": memory.label, "pushes": len(memory), "runs": memory.runs,
+            "model": model_name, "adaptation": adapter.summary()}
+    if as_json:
+        click.echo(json.dumps(info))
+        return
+    a = info["adaptation"]
+    click.echo(f"memory {path}: {memory.label or '(no label)'}, {len(memory)} pushes of {memory.runs} runs; "
+               f"{model_name} adapts with {a['method']} from the last {a['replayed']}")
+    if "com" in a:
+        c, sd = a["com"], a["com_std"]
+        click.echo(f"  centre of mass ({c[0] * 100:+.2f}, {c[1] * 100:+.2f}) cm, std ({sd[0] * 100:.2f}, "
+                   f"{sd[1] * 100:.2f}) cm")
+    if "parameters" in a:
+        p = a["parameters"]
+        click.echo(f"  physics: limit-surface scale {p['ls_scale']:.3f}, pusher friction {p['pusher_friction']:.3f}, "
+                   f"centre of mass ({p['com_x'] * 100:+.2f}, {p['com_y'] * 100:+.2f}) cm"
+                   + (f"; the run plans with: {a['chosen']} (best one-step-ahead predictions of these pushes)"
+                      if "chosen" in a else ""))
+
+
 def _open_memory(path, object_name, model_name, adapt, policy, inputs):
     """The run's :class:`pokeplan.memory.ObjectMemory`: the file's, or a new one when it does not exist."""
     from .bench import PLANNING_POLICIES, simulated_object

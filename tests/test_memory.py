@@ -158,7 +158,8 @@ def _run(*args):
 
 def test_run_memory_on_the_command_line(tmp_path):
     """``pokeplan run --memory F`` makes the file, adds each run's pushes, and refuses another
-    object's memory or a run without adaptation with a one-line error that leaves the file as it was."""
+    object's memory or a run without adaptation with a one-line error that leaves the file as it was;
+    ``pokeplan memory F`` says what it holds and what box_com's adaptation learns from it."""
     path = tmp_path / "corner.json"
     base = ["run", "--goal", "0.05,0.03,10deg", "--object", "box_corner", "--model", "box_com", "--memory", path]
     res = _run(*base, "--json")
@@ -169,6 +170,15 @@ def test_run_memory_on_the_command_line(tmp_path):
     assert res.exit_code in (0, 3), res.output
     assert f"this run learned first from {first['num_pushes']})" in res.output
     kept = path.read_bytes()
+    res = _run("memory", path, "--model", "box_com", "--json")  # what the memory holds and teaches box_com
+    info = json.loads(res.output)
+    n = len(json.loads(kept)["pushes"])
+    assert res.exit_code == 0 and info["pushes"] == n and info["runs"] == 2 and info["label"] == "box_corner"
+    assert info["adaptation"]["method"] == "latent" and info["adaptation"]["replayed"] == min(n, 30)
+    res = _run("memory", path, "--model", "box_com")
+    assert res.exit_code == 0 and "centre of mass" in res.output
+    res = _run("memory", tmp_path / "none.json")
+    assert res.exit_code == 2 and "does not exist" in res.output and len(res.output.strip().splitlines()) == 1
     for extra, message in ((["--object", "box_biased"], "not 'box_biased'"), (["--no-adapt"], "--adapt")):
         args = base + extra if extra[0] != "--object" else base[:4] + ["box_biased"] + base[5:]
         res = _run(*args)
