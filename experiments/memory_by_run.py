@@ -1,13 +1,17 @@
 """Replans and pushes by a run's place in its sequence, from a ``bench_adapt.py --sequence`` result.
 
 Usage (from the repository root):
-    python experiments/memory_by_run.py experiments/results/bench_adapt_memory.json
+    python experiments/memory_by_run.py experiments/results/bench_adapt_memory.json [--merge OTHER.json ...]
         [--out experiments/results/bench_adapt_memory_by_run.json] [--plot experiments/results/bench_adapt_memory_by_run.png]
 
 For every object and method: replans and pushes per run at each place in the sequences (run 1 is
 every method's first run of the object; a ``+memory`` method's later runs start from what the
 earlier runs of their sequence learned), and over runs 2 and later. The plot draws the replans per
 run against the place, one panel per object, with the standard error over the sequences.
+
+``--merge`` adds the rows of other ``bench_adapt.py`` results made on the same queries (the same
+``--seed`` and ``--trials``, any ``--sequence``; e.g. objects planned with networks of their own): each
+of their runs takes the place that the run of the same query has in the main result.
 """
 
 from __future__ import annotations
@@ -26,6 +30,7 @@ from _results import save  # noqa: E402
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("result")
+    ap.add_argument("--merge", nargs="*", default=[], help="more bench_adapt.py results on the same queries")
     ap.add_argument("--out", default=None, help="default: the result's name with _by_run.json")
     ap.add_argument("--plot", default=None, help="default: the result's name with _by_run.png")
     args = ap.parse_args()
@@ -35,6 +40,15 @@ def main():
         raise SystemExit(f"error: cannot read {args.result}: {exc}") from None
     if not any(r.get("sequence_index", 0) > 0 for r in rows):
         raise SystemExit(f"error: {args.result} has no sequences (run bench_adapt.py with --sequence 2 or more)")
+    place = {r["seed"]: r.get("sequence_index", 0) for r in rows}  # a query's place: the same for every object
+    for other in args.merge:
+        try:
+            more = json.loads(Path(other).read_text())["results"]["rows"]
+        except (OSError, ValueError, KeyError) as exc:
+            raise SystemExit(f"error: cannot read {other}: {exc}") from None
+        if any(r["seed"] not in place for r in more):
+            raise SystemExit(f"error: {other} has queries that {args.result} does not (another --seed or --trials)")
+        rows += [r | {"sequence_index": place[r["seed"]]} for r in more]
     objects = list(dict.fromkeys(r["object"] for r in rows))
     methods = list(dict.fromkeys(r["method"] for r in rows))
     places = sorted({r.get("sequence_index", 0) for r in rows})
@@ -42,6 +56,8 @@ def main():
     for o in objects:
         for m in methods:
             rs = [r for r in rows if r["object"] == o and r["method"] == m]
+            if not rs:  # a merged method of another object
+                continue
             entry = {"by_place": []}
             for k in places:
                 ri = [r for r in rs if r.get("sequence_index", 0) == k]
@@ -58,7 +74,7 @@ def main():
                                                   for p in entry["by_place"]))
     stem = Path(args.result).with_suffix("")
     dest = args.out or f"{stem}_by_run.json"
-    save(dest, {"source": args.result, "by_object_and_method": out})
+    save(dest, {"source": args.result, "merged": args.merge, "by_object_and_method": out})
     import matplotlib
 
     matplotlib.use("Agg")
@@ -69,11 +85,12 @@ def main():
                              squeeze=False, sharex=True)
     x = np.array(places) + 1
     for ax, o in zip(axes.flat, objects):
-        for m in methods:
+        for m in (m for m in methods if f"{o}|{m}" in out):
             bp = out[f"{o}|{m}"]["by_place"]
             y = np.array([p["replans_per_run"] for p in bp])
             e = np.array([p["replans_standard_error"] for p in bp])
-            line, = ax.plot(x, y, marker="o", ms=3, label=m, ls="-" if "memory" in m else "--")
+            label = m.replace("data/own_models/", "").replace(".safetensors", "")  # a merged model's path
+            line, = ax.plot(x, y, marker="o", ms=3, label=label, ls="-" if "memory" in m else "--")
             ax.fill_between(x, y - e, y + e, color=line.get_color(), alpha=0.12)
         ax.set_title(o, fontsize=10)
         ax.set_xticks(x)

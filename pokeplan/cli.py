@@ -909,18 +909,23 @@ def memory_cmd(path, model_name, as_json):
         click.echo(json.dumps(info))
         return
     a = info["adaptation"]
-    click.echo(f"memory {path}: {memory.label or '(no label)'}, {len(memory)} pushes of {memory.runs} runs; "
-               f"{model_name} adapts with {a['method']} from the last {a['replayed']}")
+    head = f"memory {path}: {memory.label or '(no label)'}, {len(memory)} pushes of {memory.runs} runs"
+    if not len(memory):
+        click.echo(f"{head}; {model_name} plans as it is")
+        return
+    click.echo(f"{head}; {model_name} adapts ({a['method']}) from the last {a['replayed']} pushes")
     if "com" in a:
         c, sd = a["com"], a["com_std"]
         click.echo(f"  centre of mass ({c[0] * 100:+.2f}, {c[1] * 100:+.2f}) cm, std ({sd[0] * 100:.2f}, "
                    f"{sd[1] * 100:.2f}) cm")
     if "parameters" in a:
         p = a["parameters"]
-        click.echo(f"  physics: limit-surface scale {p['ls_scale']:.3f}, pusher friction {p['pusher_friction']:.3f}, "
-                   f"centre of mass ({p['com_x'] * 100:+.2f}, {p['com_y'] * 100:+.2f}) cm"
-                   + (f"; the run plans with: {a['chosen']} (best one-step-ahead predictions of these pushes)"
-                      if "chosen" in a else ""))
+        click.echo(f"  physics estimate: limit-surface scale {p['ls_scale']:.3f}, pusher friction "
+                   f"{p['pusher_friction']:.3f}, centre of mass ({p['com_x'] * 100:+.2f}, {p['com_y'] * 100:+.2f}) cm")
+    if "chosen" in a:
+        chosen = {"none": "the start model (no correction)", "physics": "the physics correction",
+                  "last_layer": "the last-layer correction"}.get(a["chosen"], a["chosen"])
+        click.echo(f"  a run would plan with {chosen}: it predicted these pushes best, each before learning from it")
 
 
 def _open_memory(path, object_name, model_name, adapt, policy, inputs):

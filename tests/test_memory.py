@@ -171,12 +171,15 @@ def test_run_memory_on_the_command_line(tmp_path):
     assert f"this run learned first from {first['num_pushes']})" in res.output
     kept = path.read_bytes()
     res = _run("memory", path, "--model", "box_com", "--json")  # what the memory holds and teaches box_com
+    assert res.exit_code == 0, res.output
     info = json.loads(res.output)
     n = len(json.loads(kept)["pushes"])
-    assert res.exit_code == 0 and info["pushes"] == n and info["runs"] == 2 and info["label"] == "box_corner"
+    assert info["pushes"] == n and info["runs"] == 2 and info["label"] == "box_corner"
     assert info["adaptation"]["method"] == "latent" and info["adaptation"]["replayed"] == min(n, 30)
     res = _run("memory", path, "--model", "box_com")
     assert res.exit_code == 0 and "centre of mass" in res.output
+    res = _run("memory", path)  # box_uniform's network: the physics estimate and the correction a run would use
+    assert res.exit_code == 0 and "physics estimate" in res.output and "a run would plan with" in res.output
     res = _run("memory", tmp_path / "none.json")
     assert res.exit_code == 2 and "does not exist" in res.output and len(res.output.strip().splitlines()) == 1
     for extra, message in ((["--object", "box_biased"], "not 'box_biased'"), (["--no-adapt"], "--adapt")):
@@ -199,6 +202,12 @@ def test_run_memory_keeps_a_failed_runs_pushes_and_claims_an_unlabelled_file(tmp
     assert res.exit_code == 2 and len(res.output.strip().splitlines()) == 1, res.output
     back = ObjectMemory.load(path, load_object("box_uniform"))
     assert len(back) == 1 and back.label == "box_uniform" and back.runs == 1
+    empty = ObjectMemory(load_object("box_uniform")).save(tmp_path / "empty.json")
+    res = _run("memory", empty)
+    assert res.exit_code == 0 and "0 pushes" in res.output and "plans as it is" in res.output
+    (tmp_path / "bad.json").write_text("{")
+    res = _run("memory", tmp_path / "bad.json")
+    assert res.exit_code == 2 and "not JSON" in res.output and len(res.output.strip().splitlines()) == 1
     same = tmp_path / "run.png"
     res = _run("run", "--goal", "0.3,0.1,90deg", "--memory", same, "--plot", same)
     assert res.exit_code == 2 and "--memory" in res.output and not same.exists()
