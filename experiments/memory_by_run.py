@@ -102,8 +102,12 @@ def main():
         ax.set_ylabel("replans per run")
     for ax in list(axes.flat)[len(objects):]:
         ax.axis("off")
-    axes[0, 0].legend(fontsize=6.5, loc="upper right")
-    fig.tight_layout()
+    handles = {}
+    for ax in axes.flat:  # every method once, also those only some panels have (merged own networks)
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            handles.setdefault(lab, h)
+    fig.legend(handles.values(), handles.keys(), fontsize=7, loc="lower center", ncol=min(5, len(handles)))
+    fig.tight_layout(rect=(0, 0.04 * ((len(handles) + 4) // 5), 1, 1))
     plot = args.plot or f"{stem}_by_run.png"
     fig.savefig(plot, dpi=110)
     print(f"wrote {plot}")
