@@ -891,7 +891,7 @@ def run_cmd(goal, overhang, com_margin, start, object_name, model_name, scene, p
               help="The model whose adaptation reads the memory (its object's footprint is checked).")
 @click.option("--json", "as_json", is_flag=True, help="Print as JSON.")
 def memory_cmd(path, model_name, as_json):
-    """What an object's memory (``run --memory``) holds, and what --model's adaptation learns from it."""
+    """What an object's memory (made by run --memory) holds, and what --model's adaptation learns from it."""
     from .adapt import OnlineAdapter
     from .bench import simulated_object
     from .memory import ObjectMemory
