@@ -42,3 +42,11 @@ def save(path, results: dict) -> Path:
     path.write_text(json.dumps({"provenance": provenance(), "results": results}, indent=1) + "\n")
     print(f"wrote {path}")
     return path
+
+
+def load_results(path) -> dict:
+    """The ``results`` of a file :func:`save` wrote; SystemExit with one line when it cannot be read."""
+    try:
+        return json.loads(Path(path).read_text())["results"]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise SystemExit(f"error: cannot read {path}: {exc}") from None

@@ -21,14 +21,13 @@ their sequence: with a ``+memory`` method, the runs that start from what K earli
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _results import save  # noqa: E402
+from _results import load_results, save  # noqa: E402
 
 
 def by_seed(rows, obj, method):
@@ -45,10 +44,7 @@ def main():
                     help="only runs at this place or later in their sequence (bench_adapt.py --sequence)")
     ap.add_argument("--out", default=None, help="default: the result's name with _targets")
     args = ap.parse_args()
-    try:
-        data = json.loads(Path(args.result).read_text())["results"]
-    except (OSError, ValueError, KeyError) as exc:
-        raise SystemExit(f"error: cannot read {args.result}: {exc}") from None
+    data = load_results(args.result)
     if args.from_index < 0:
         raise SystemExit("error: --from-index must be 0 or more")
     rows = [r for r in data["rows"] if r.get("sequence_index", 0) >= args.from_index]

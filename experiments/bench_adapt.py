@@ -22,7 +22,8 @@ the object, :mod:`pokeplan.memory`, within ``--sequence`` runs) the same trials 
 reports per object and method: success rate, pushes and replans per run (mean over all runs), planning
 time per (re)plan call, and the time of each run's first plan (the same query for every method, so it
 compares the planner's cost with each model; the mean per call also depends on how many short replans
-a method makes; with ``--sequence`` also by each run's place in its sequence). ``--optimize-iterations N`` optimises every plan with that budget of extension
+a method makes; each row has its run's place in its sequence, which ``experiments/memory_by_run.py``
+tabulates). ``--optimize-iterations N`` optimises every plan with that budget of extension
 attempts (``pokeplan run`` optimises every plan by default); without it the plans are first solutions.
 """
 
@@ -173,11 +174,6 @@ def main():
                                                     is not None] or [np.nan])),
             }
             s = summary[f"{o}|{m}"]
-            if args.sequence > 1:  # by the run's place in its sequence (a +memory method learns across them)
-                s["by_sequence_index"] = [
-                    {"runs": len(ri), "pushes_per_run": float(np.mean([r["pushes"] for r in ri])),
-                     "replans_per_run": float(np.mean([r["replans"] for r in ri]))}
-                    | {"index": k} for k in range(args.sequence) if (ri := [r for r in rs if r["sequence_index"] == k])]
             print(f"{o:12s} {m:10s} success {s['success_pct']:5.1f}%  pushes {s['pushes_per_run']:5.2f}  "
                   f"replans {s['replans_per_run']:5.2f}  plan {s['plan_time_per_call_s'] * 1000:6.1f} ms/call, first "
                   f"{s['first_plan_time_s'] * 1000:6.1f} ms",

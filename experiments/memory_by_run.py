@@ -17,14 +17,13 @@ of their runs takes the place that the run of the same query has in the main res
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _results import save  # noqa: E402
+from _results import load_results, save  # noqa: E402
 
 
 def main():
@@ -34,18 +33,12 @@ def main():
     ap.add_argument("--out", default=None, help="default: the result's name with _by_run.json")
     ap.add_argument("--plot", default=None, help="default: the result's name with _by_run.png")
     args = ap.parse_args()
-    try:
-        rows = json.loads(Path(args.result).read_text())["results"]["rows"]
-    except (OSError, ValueError, KeyError) as exc:
-        raise SystemExit(f"error: cannot read {args.result}: {exc}") from None
+    rows = load_results(args.result)["rows"]
     if not any(r.get("sequence_index", 0) > 0 for r in rows):
         raise SystemExit(f"error: {args.result} has no sequences (run bench_adapt.py with --sequence 2 or more)")
     place = {r["seed"]: r.get("sequence_index", 0) for r in rows}  # a query's place: the same for every object
     for other in args.merge:
-        try:
-            more = json.loads(Path(other).read_text())["results"]["rows"]
-        except (OSError, ValueError, KeyError) as exc:
-            raise SystemExit(f"error: cannot read {other}: {exc}") from None
+        more = load_results(other)["rows"]
         if any(r["seed"] not in place for r in more):
             raise SystemExit(f"error: {other} has queries that {args.result} does not (another --seed or --trials)")
         rows += [r | {"sequence_index": place[r["seed"]]} for r in more]

@@ -89,11 +89,7 @@ class ObjectMemory:
 
     def fits(self, spec: ObjectSpec, atol: float = 1e-6) -> bool:
         """True when ``spec`` has this memory's footprint."""
-        return self._same_footprint(spec.contour.vertices, atol)
-
-    def _same_footprint(self, vertices, atol: float = 1e-6) -> bool:
-        v = np.asarray(vertices, float)
-        return v.shape == self.footprint.shape and bool(np.allclose(v, self.footprint, atol=atol))
+        return spec.same_footprint(self.footprint, atol)
 
     def check(self, spec: ObjectSpec) -> None:
         """InvalidArgument unless ``spec`` has this memory's footprint."""
@@ -162,7 +158,7 @@ class ObjectMemory:
             fp = np.asarray(d["footprint"], float)
         except (TypeError, ValueError):
             raise ObjectMemoryError(f"{where}: the footprint is not a list of (x, y) vertices") from None
-        if not mem._same_footprint(fp):
+        if not spec.same_footprint(fp):
             raise ObjectMemoryError(f"{where} holds pushes of a footprint other than that of {spec.name!r}")
         pushes = d["pushes"]
         if not isinstance(pushes, list):

@@ -410,9 +410,11 @@ class ObjectSpec:
         beta = se2.wrap_angle(np.arctan2(v[:, 1], v[:, 0]) - alpha)
         return np.column_stack([s, beta, d])
 
-    def same_footprint(self, other: "ObjectSpec", atol: float = 1e-6) -> bool:
-        """True when ``other`` has this contour (the same vertices within ``atol`` m)."""
-        a, b = self.contour.vertices, other.contour.vertices
+    def same_footprint(self, other, atol: float = 1e-6) -> bool:
+        """True when ``other`` (an ObjectSpec, or contour vertices (M, 2) in m) has this contour (the
+        same vertices within ``atol`` m)."""
+        a = self.contour.vertices
+        b = other.contour.vertices if isinstance(other, ObjectSpec) else np.asarray(other, float)
         return a.shape == b.shape and bool(np.allclose(a, b, atol=atol))
 
     def footprint_world(self, pose):
