@@ -3,7 +3,7 @@
 Usage (from the repository root):
     python experiments/bench_adapt.py [--trials 20] [--seed 0] [--workers 2] [--model box_uniform]
         [--objects box_uniform,box_biased,box_corner] [--fresh-centres 0]
-        [--methods none,auto,auto+predict,auto+predict@box_com,auto+predict+memory@box_com] [--sequence 1]
+        [--methods none,auto,auto+predict,auto+predict+track@box_com,auto+predict+memory@box_com] [--sequence 1]
         [--scene u_trap] [--risk 0] [--optimize-iterations N] [--out experiments/results/bench_adapt.json]
 
 Every object in ``--objects`` is simulated in PyBullet and planned for with ``--model`` (a model of
@@ -15,7 +15,8 @@ scene instead (60 pushes). For each method (``none``: no adaptation; ``auto``, `
 object's true centre of mass by :func:`pokeplan.adapt.with_centre_of_mass`, the ceiling of
 adaptation; a ``+predict`` suffix replans with ``ExecutionOptions(replan="prediction")``: a
 deviation keeps the plan while the rest of it, predicted from the observed pose by the adapted
-model, still reaches the goal; an ``@MODEL`` suffix plans with that model instead of ``--model``,
+model, still reaches the goal; a ``+track`` suffix follows the plan's poses with
+``ExecutionOptions(track=True)``, :mod:`pokeplan.tracking`; an ``@MODEL`` suffix plans with that model instead of ``--model``,
 e.g. ``auto+predict@box_com``, the model conditioned on the centre of mass, whose ``auto``
 adaptation estimates that centre; a ``+memory`` suffix carries what a run learned into the next run of
 the object, :mod:`pokeplan.memory`, within ``--sequence`` runs) the same trials run, and the JSON
@@ -42,7 +43,7 @@ from _results import save  # noqa: E402
 
 
 def parse_variant(variant: str):
-    """(method, suffixes, model or None) of a --methods entry ``METHOD[+predict][+memory][@MODEL]``."""
+    """(method, suffixes, model or None) of a --methods entry ``METHOD[+predict][+memory][+track][@MODEL]``."""
     head, _, model = variant.partition("@")
     method, *suffixes = head.split("+")
     return method, set(suffixes), model or None
@@ -71,7 +72,7 @@ def run_sequence(job):
     adapting = method not in ("none", "oracle")
     opts = ExecutionOptions(max_pushes=budget, adapt=adapting,
                             adapt_options=AdaptOptions(method=method) if adapting else None,
-                            replan="prediction" if "predict" in suffixes else "deviation",
+                            replan="prediction" if "predict" in suffixes else "deviation", track="track" in suffixes,
                             optimize="all" if optimize_iterations else None, optimize_iterations=optimize_iterations)
     tol = TOLERANCES["pushnet"]
     memory = ObjectMemory(spec, name) if "memory" in suffixes else None
@@ -85,6 +86,8 @@ def run_sequence(job):
                      "pushes": rec.num_pushes, "replans": rec.num_replans, "plan_calls": calls,
                      "plan_time_per_call_s": sum(p.planning_time_s for p in rec.plans) / max(calls, 1),
                      "first_plan_time_s": rec.plans[0].planning_time_s if rec.plans else None,
+                     # the run's wall time, and of it the world's pushes (the rest: planning, adapting, tracking)
+                     "run_time_s": rec.time_s, "execute_time_s": sum(s.execute_time_s for s in rec.steps),
                      "adaptation": rec.adaptation})
     return rows
 
@@ -136,9 +139,9 @@ def main():
     known = ("none", *ADAPT_METHODS, "oracle")
     for m in methods:
         base, suffixes, _ = parse_variant(m)
-        if base not in known or not suffixes <= {"predict", "memory"}:
+        if base not in known or not suffixes <= {"predict", "memory", "track"}:
             raise SystemExit(f"--methods: {m!r} is not one of {', '.join(known)} with optional +predict, "
-                             "+memory and @MODEL")
+                             "+memory, +track and @MODEL")
         if "memory" in suffixes and base in ("none", "oracle"):
             raise SystemExit(f"--methods: {m!r}: +memory needs an adapting method (it is learned from)")
     if args.sequence < 1:

@@ -96,6 +96,7 @@ def _realism_options(f):
 
 
 RUN_OPTIMIZE_DEFAULT = "all"  # pokeplan run: the measured choice (experiments/results/closed_loop_scenes/summary.json)
+RUN_TRACK_DEFAULT = False
 ADAPT_DEFAULT = True  # the measured choice: fewer pushes and replans with a wrong centre of mass, none lost with the right one (experiments/results/bench_adapt.json)
 
 
@@ -783,6 +784,9 @@ def plan(goal, overhang, com_margin, start, model_name, scene, planner_name, tim
 @click.option("--replan", type=click.Choice(["deviation", "prediction"]), default="deviation", show_default=True,
               help="deviation: replan when the object leaves the plan by more than the thresholds; prediction: "
                    "then only if the rest of the plan, predicted by the (adapted) model, misses the goal.")
+@click.option("--track/--no-track", default=RUN_TRACK_DEFAULT, show_default=True,
+              help="For --policy kayser: each push is the one near the plan's that the (adapted) model predicts "
+                   "lands closest to the plan's next pose (pokeplan.tracking).")
 @_contact_prior_option
 @click.option("--memory", "memory_path", type=click.Path(dir_okay=False), default=None,
               help="This object's memory (JSON, made if missing): adaptation first learns from the pushes of "
@@ -790,7 +794,7 @@ def plan(goal, overhang, com_margin, start, model_name, scene, planner_name, tim
 def run_cmd(goal, overhang, com_margin, start, object_name, model_name, scene, policy, scorer, pushnet_path, seed, max_pushes,
             position_threshold, orientation_threshold, position_tolerance, orientation_tolerance, plan_time_limit,
             as_json, plot, gui, record, world, noise, randomize, adapt, risk, optimize, optimize_time_limit,
-            optimize_iterations, replan, contact_prior, memory_path):
+            optimize_iterations, replan, track, contact_prior, memory_path):
     """Push the object to --goal in closed loop (plan, follow, replan on deviation), in PyBullet or any --world."""
     from .bench import policy_name, simulate_run, simulated_object
     from .worlds.realism import parse_realism
@@ -806,8 +810,8 @@ def run_cmd(goal, overhang, com_margin, start, object_name, model_name, scene, p
         from .bench import EDGE_WORLD
 
         world = EDGE_WORLD  # PyBullet on a table with edges: an object pushed too far falls off
-    if policy != "kayser" and (replan != "deviation" or optimize_iterations is not None):
-        raise PokeplanError("--replan and --optimize-iterations are for --policy kayser (it plans); "
+    if policy != "kayser" and (replan != "deviation" or optimize_iterations is not None or track):
+        raise PokeplanError("--replan, --track and --optimize-iterations are for --policy kayser (it plans); "
                             f"{policy} does not")
     if optimize_iterations is not None and (optimize == "none" or scorer != "model"):
         raise PokeplanError("--optimize-iterations needs --optimize first or all, with --scorer model")
@@ -816,7 +820,7 @@ def run_cmd(goal, overhang, com_margin, start, object_name, model_name, scene, p
                                adapt=adapt and policy == "kayser",
                                optimize=optimize if policy == "kayser" and scorer == "model" else None,
                                optimize_time_limit=optimize_time_limit, optimize_iterations=optimize_iterations,
-                               replan=replan)
+                               replan=replan, track=track)
     frames = [] if record else None
     policy = policy_name(policy, scorer)
     if pushnet_path and "pushnet" not in policy:

@@ -42,6 +42,7 @@ from .memory import ObjectMemory
 from .objects import ObjectSpec, Push
 from .planner import GoalRegion, OverhangGoal, Plan, Planner, PlanningError
 from .search.problem import MAX_ITERATIONS
+from .tracking import tracking_control
 from . import validate
 from .validate import integer, number
 from .worlds import ObjectLost, check_world
@@ -82,6 +83,9 @@ class ExecutionOptions:
     ``plan_time_limit``). optimize_iterations: a budget of the optimiser's
     extension attempts for each optimised plan, which makes runs the same on
     every machine (None: the planner's options; the time limit still holds).
+    track: follow the plan's poses with :func:`pokeplan.tracking.tracking_control`: each push is
+    the one near the plan's whose outcome from the observed pose the current (adapted) model
+    predicts closest to the plan's next pose, instead of the plan's control unchanged.
     Every replan passes the last executed push to the
     planner, so its first push prefers a contact near it.
     """
@@ -97,6 +101,7 @@ class ExecutionOptions:
     optimize_time_limit: float = 2.0
     optimize_iterations: int | None = None
     replan: str = "deviation"
+    track: bool = False
 
     def __post_init__(self):
         if self.replan not in REPLAN_RULES:
@@ -107,8 +112,9 @@ class ExecutionOptions:
         number(self.optimize_time_limit, "optimize_time_limit", 0.0, 3600.0, low_open=True, unit="s")
         if self.optimize_iterations is not None:
             integer(self.optimize_iterations, "optimize_iterations", 1, MAX_ITERATIONS)
-        if not isinstance(self.adapt, bool):
-            raise InvalidArgumentType(f"adapt must be True or False, got {self.adapt!r:.30}")
+        for name in ("adapt", "track"):
+            if not isinstance(getattr(self, name), bool):
+                raise InvalidArgumentType(f"{name} must be True or False, got {getattr(self, name)!r:.30}")
         if self.adapt_options is not None and not isinstance(self.adapt_options, AdaptOptions):
             raise InvalidArgumentType(f"adapt_options must be AdaptOptions, got {type(self.adapt_options).__name__}")
         integer(self.max_pushes, "max_pushes", 1, MAX_PUSHES)
@@ -307,7 +313,8 @@ class Executor:
                                      old.plan_time_s + time.perf_counter() - plan_t0)
             if expected_of is not plan:
                 expected, expected_of = plan.poses.copy(), plan
-            push = self._push(pose, plan.controls[i])
+            control = self._control(plan.controls[i], pose, expected[i + 1], target)
+            push = self._push(pose, control)
             te = time.perf_counter()
             try:
                 self.execute(push)
@@ -318,10 +325,10 @@ class Executor:
             exec_time = time.perf_counter() - te
             scorer = self.planner.options.scorer
             if scorer is not None and hasattr(scorer, "advance"):
-                scorer.advance(pose, plan.controls[i])  # the scorer's memory follows the executed pushes
+                scorer.advance(pose, control)  # the scorer's memory follows the executed pushes
             before, pose = pose, np.asarray(self.observe(), float)
             if adapter is not None:
-                f, y = self.spec.features(plan.controls[i][None])[0], se2.relative(before, pose)
+                f, y = self.spec.features(control[None])[0], se2.relative(before, pose)
                 self.planner.model = adapter.update(f, y)
                 if memory is not None:
                     memory.add(f, y, run_index)
@@ -332,10 +339,11 @@ class Executor:
             plan_time = 0.0
             in_goal = region.contains(pose[None])[0]
             deviated = not in_goal and (dp > opt.position_threshold or da > opt.orientation_threshold)
-            rest = (self._predicted_rest(plan, i + 1, pose, region, target) if deviated and opt.replan == "prediction"
-                    else None)
+            rest = (self._predicted_rest(plan, i + 1, pose, region, target, expected)
+                    if deviated and opt.replan == "prediction" else None)
             if rest is not None:  # off the plan, but its remaining pushes still reach the goal: keep it
-                expected[i + 1:] = rest
+                if not opt.track:  # (tracking steers back to the plan's poses: they stay its reference)
+                    expected[i + 1:] = rest
                 steps.append(Step(push, planned, pose, False, f"observed pose {dp * 1000:.1f} mm and {da:.3f} rad "
                                   "from the plan; the rest of it still reaches the goal (kept)", exec_time, 0.0))
                 i += 1
@@ -355,22 +363,40 @@ class Executor:
                 i += 1
 
 
-    def _predicted_rest(self, plan: Plan, k: int, pose, region, target) -> np.ndarray | None:
+    def _control(self, control, pose, reference, target) -> np.ndarray:
+        """The control to execute at ``pose`` for the plan's ``control``: itself, or with
+        ``options.track`` the push near it that the current model predicts closest to the plan's
+        next pose ``reference`` (:func:`pokeplan.tracking.tracking_control`)."""
+        opt = self.options
+        if not opt.track:
+            return np.asarray(control, float)
+        return tracking_control(self.planner.model, self.spec, pose, control, reference, self.planner.options.bounds,
+                                (opt.position_threshold, opt.orientation_threshold),
+                                self.planner._checkers(target)[1].push_valid)
+
+    def _predicted_rest(self, plan: Plan, k: int, pose, region, target, expected) -> np.ndarray | None:
         """The poses (from ``pose`` on) that the plan's pushes ``k:`` reach by the planner's current
-        model, or None when they end outside ``region`` (the run's success region) or a push collides
-        (the planner's checks for ``target``)."""
+        model (with ``options.track``, each push tracking the plan's next pose in ``expected``), or
+        None when they end outside ``region`` (the run's success region) or a push collides (the
+        planner's checks for ``target``)."""
         controls = plan.controls[k:]
         if len(controls) == 0:
             return None
-        moves = self.planner.model.predict(self.spec.features(controls))  # object frame: independent of the pose
-        poses = [np.asarray(pose, float)]
-        for m in moves:
-            poses.append(se2.compose(poses[-1], m))
+        model = self.planner.model
+        poses, executed = [np.asarray(pose, float)], []
+        if self.options.track:
+            for j, c in enumerate(controls):
+                executed.append(self._control(c, poses[-1], expected[k + j + 1], target))
+                poses.append(se2.compose(poses[-1], model.predict(self.spec.features(executed[-1][None]))[0]))
+        else:
+            executed = controls
+            for m in model.predict(self.spec.features(controls)):  # object frame: independent of the pose
+                poses.append(se2.compose(poses[-1], m))
         poses = np.array(poses)
         if not region.contains(poses[-1:])[0]:
             return None
         checker = self.planner._checkers(target)[1]
-        for a, c, b in zip(poses[:-1], controls, poses[1:]):
+        for a, c, b in zip(poses[:-1], executed, poses[1:]):
             if not checker.push_valid(a, c, b):
                 return None
         return poses

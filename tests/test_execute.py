@@ -11,31 +11,13 @@ from pokeplan import se2
 from pokeplan.bench import make_trials, simulate_run, tables
 from pokeplan.cli import main
 from pokeplan.errors import InvalidArgument, PokeplanError
-from pokeplan.execute import ExecutionOptions, Executor, ObjectLost, SimulatedWorld
-from pokeplan.objects import ObjectSpec, load_object
+from pokeplan.execute import ExecutionOptions, Executor, SimulatedWorld
+from pokeplan.objects import load_object
 from pokeplan.planner import Planner
 from pokeplan.policies import GreedyReactivePolicy, run_policy
 from pokeplan.worlds import PushWorld
 
-
-class ScriptedRobot:
-    """A fake robot whose object moves exactly as the model predicts (the executor is under test)."""
-
-    def __init__(self, model, start, lose_at=None):
-        self.model = model
-        self.spec = ObjectSpec.from_dict(model.object_spec)
-        self.pose = np.asarray(start, float)
-        self.pushes = []
-        self.lose_at = lose_at
-
-    def observe(self):
-        return self.pose.copy()
-
-    def execute(self, push):
-        self.pushes.append(push)
-        if self.lose_at is not None and len(self.pushes) > self.lose_at:
-            raise ObjectLost("the object fell off")
-        self.pose = se2.compose(self.pose, self.model.predict(self.spec.features(push.control[None]))[0])
+from helpers import ScriptedRobot, ShovedRobot
 
 
 def test_executor_issues_the_plans_pushes_in_order(model):
@@ -167,15 +149,6 @@ def test_cli_bench_quick_writes_tables_and_resumes(tmp_path):
     res = CliRunner().invoke(main, args)  # resume: nothing left to run
     assert res.exit_code == 0 and len((tmp_path / "rows.jsonl").read_text().splitlines()) == 8
     assert "**all**" in tables([json.loads(r) for r in rows])
-
-
-class ShovedRobot(ScriptedRobot):
-    """The object moves as the model predicts, but the first push is shoved 3 cm sideways: a replan."""
-
-    def execute(self, push):
-        super().execute(push)
-        if len(self.pushes) == 1:
-            self.pose = self.pose + np.array([0.0, 0.03, 0.0])
 
 
 @pytest.mark.parametrize("which, expected", [("none", False), ("first", True), ("all", True)])

@@ -1,0 +1,105 @@
+"""Following a plan's poses (pokeplan.tracking) and the executor's ``track`` option."""
+
+import numpy as np
+import pytest
+
+from pokeplan import se2
+from pokeplan.errors import InvalidArgument, InvalidArgumentType
+from pokeplan.execute import ExecutionOptions, Executor
+from pokeplan.memory import ObjectMemory
+from pokeplan.objects import ObjectSpec, PushBounds
+from pokeplan.planner import Planner
+from pokeplan.tracking import TrackingOptions, candidate_controls, tracking_control
+
+from helpers import ShovedRobot
+
+POSE = np.array([0.05, -0.02, 0.4])
+CONTROL = np.array([0.3, 0.1, 0.04])
+THRESHOLDS = (0.01, 0.1)
+
+
+def always(*_):
+    return True
+
+
+def predicted(model, spec, pose, control):
+    return se2.compose(pose, model.predict(spec.features(np.atleast_2d(control)))[0])
+
+
+def test_the_lattice_lies_around_the_control_within_the_bounds():
+    bounds = PushBounds()
+    c = candidate_controls(CONTROL, 0.4, bounds, TrackingOptions())
+    assert c.shape == (125, 3)
+    np.testing.assert_allclose(c[62], CONTROL)
+    assert np.all((c[:, 0] >= 0) & (c[:, 0] < 1))
+    assert np.all(np.abs(c[:, 1]) < bounds.beta_max) and np.all((c[:, 2] >= bounds.d_min) & (c[:, 2] <= bounds.d_max))
+    np.testing.assert_allclose(np.unique(np.round(c[:, 0] - CONTROL[0], 9)) * 0.4, [-0.01, -0.005, 0, 0.005, 0.01])
+    edge = candidate_controls([0.995, 0.48, 0.075], 0.4, bounds, TrackingOptions())  # wraps s, clips beta and d
+    assert edge[:, 0].max() < 1 and edge[:, 0].min() >= 0 and edge[:, 1].max() < 0.5 and edge[:, 2].max() == 0.08
+    with pytest.raises(InvalidArgument, match="beta_step"):
+        TrackingOptions(beta_step=-0.1)
+
+
+def test_the_plans_control_is_kept_when_the_model_says_it_lands_on_the_plan(model):
+    spec = ObjectSpec.from_dict(model.object_spec)
+    target = predicted(model, spec, POSE, CONTROL)
+    np.testing.assert_array_equal(tracking_control(model, spec, POSE, CONTROL, target, PushBounds(), THRESHOLDS,
+                                                   always), CONTROL)
+
+
+def test_tracking_finds_the_push_that_lands_on_the_plans_next_pose(model):
+    """The target is where another control of the lattice lands: that push is chosen, and it lands
+    there; with every candidate in collision the plan's own control stays."""
+    spec = ObjectSpec.from_dict(model.object_spec)
+    other = candidate_controls(CONTROL, spec.contour.perimeter, PushBounds(), TrackingOptions())[62 + 25 + 5 - 1]
+    target = predicted(model, spec, POSE, other)
+    chosen = tracking_control(model, spec, POSE, CONTROL, target, PushBounds(), THRESHOLDS, always)
+    assert not np.allclose(chosen, CONTROL)
+    np.testing.assert_allclose(predicted(model, spec, POSE, chosen), target, atol=1e-9)
+    seen = []
+    assert np.array_equal(tracking_control(model, spec, POSE, CONTROL, target, PushBounds(), THRESHOLDS,
+                                           lambda *a: seen.append(a) or False), CONTROL)
+    assert len(seen) > 0
+
+
+def test_tracking_steers_a_shoved_object_back_towards_the_plan(model):
+    """Shoved 3 cm after the first push, with thresholds loose enough not to replan: the tracked
+    second push lands nearer the plan's pose than the plan's own push, and it is a different push."""
+    planner = Planner(model, max_iterations=5000)
+
+    def run(track):
+        robot = ShovedRobot(model, (0, 0, 0))
+        options = ExecutionOptions(position_threshold=0.1, orientation_threshold=1.0, track=track, max_pushes=2)
+        rec = Executor(planner, robot.observe, robot.execute, options).run((0.25, 0.1, 0.5), seed=2)
+        return rec, robot
+
+    (plain, plain_robot), (tracked, tracked_robot) = run(False), run(True)
+    assert plain.plans[0].num_pushes >= 2 and len(tracked.plans) == 1
+    np.testing.assert_allclose(plain.plans[0].poses, tracked.plans[0].poses)
+    np.testing.assert_allclose(tracked_robot.pushes[0].control, tracked.plans[0].controls[0])  # not shoved yet
+    assert not np.allclose(tracked_robot.pushes[1].control, tracked.plans[0].controls[1])
+    np.testing.assert_allclose(plain_robot.pushes[1].control, plain.plans[0].controls[1])
+    target = plain.plans[0].poses[2]
+
+    def off(rec):
+        return np.hypot(*(rec.steps[1].observed_pose[:2] - target[:2]))
+
+    assert off(tracked) < off(plain) - 0.003
+    with pytest.raises(InvalidArgumentType, match="track must be True or False"):
+        ExecutionOptions(track="yes")
+
+
+def test_with_prediction_a_tracked_plan_keeps_its_poses_as_the_reference(model):
+    """replan="prediction" with tracking: the shoved plan is kept (the tracked rest of it reaches a
+    6 cm region), and the later steps are compared with the plan's own poses, which the tracker
+    steers back to; the adapter and the memory learn from the pushes executed, not the plan's."""
+    planner = Planner(model, max_iterations=5000)
+    robot = ShovedRobot(model, (0, 0, 0))
+    spec = ObjectSpec.from_dict(model.object_spec)
+    memory = ObjectMemory(spec, "scripted")
+    options = ExecutionOptions(replan="prediction", track=True, success_tolerance=(0.06, 0.2), adapt=True)
+    rec = Executor(planner, robot.observe, robot.execute, options).run((0.25, 0.1, 0.5), seed=2, memory=memory)
+    assert rec.success and rec.num_replans == 0 and "(kept)" in rec.steps[0].why
+    for step, planned in zip(rec.steps[1:], rec.plans[0].poses[2:]):
+        np.testing.assert_allclose(step.planned_pose, planned)
+    np.testing.assert_allclose(memory.features, spec.features(np.array([p.control for p in robot.pushes])))
