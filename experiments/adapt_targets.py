@@ -9,10 +9,12 @@ For every simulated object but ``--own``, with ``--method`` against ``--baseline
 - replans per run, their ratio to the baseline's (target: at most 0.5), and a 95 % bootstrap interval of
   the ratio (trials resampled, 2000 times, seed 0);
 - pushes per run against ``--own``'s (the uniform box with its own model) with the baseline's rule and
-  with ``--method``'s rule: the mean difference and its standard error, paired by trial (every object
+  with ``--method``'s rules (``none`` with its ``+predict`` and ``+track``, where the result has it): the mean difference and its standard error, paired by trial (every object
   runs the same seeded goals, so trial i of two objects is the same query);
 - the first plan's time (the same query for every method), the mean time per plan call (target: at
-  most 1.3 times the baseline's) and the planning time per run, as ratios to the baseline's.
+  most 1.3 times the baseline's), the mean time of the calls after a run's first (its replans) and
+  the planning time per run, as ratios to the baseline's; and the time per push spent outside
+  planning and the world (adapting, tracking), for the baseline and the method.
 
 ``--from-index K`` (a ``bench_adapt.py --sequence`` result) keeps only the runs at place K or later in
 their sequence: with a ``+memory`` method, the runs that start from what K earlier runs learned.
@@ -32,6 +34,36 @@ from _results import load_results, save  # noqa: E402
 
 def by_seed(rows, obj, method):
     return {r["seed"]: r for r in rows if r["object"] == obj and r["method"] == method}
+
+
+def own_rule_of(method: str, methods, baseline: str) -> str:
+    """The method without adaptation but with its execution rules (``none+predict+track`` for
+    ``auto+predict+track@box_com``; else the longest prefix of them the result has, ``none+predict``);
+    else the baseline."""
+    rules = [x for x in ("predict", "track") if f"+{x}" in method.partition("@")[0]]
+    for k in range(len(rules), 0, -1):
+        candidate = "+".join(["none", *rules[:k]])
+        if candidate in methods:
+            return candidate
+    return baseline
+
+
+def replan_call_time(runs) -> float:
+    """The mean time of the plan calls after each run's first (its replans), pooled over the runs."""
+    total = sum(r["plan_time_per_call_s"] * r["plan_calls"] - (r.get("first_plan_time_s") or 0.0) for r in runs
+                if r["plan_calls"] > 1)
+    calls = sum(r["plan_calls"] - 1 for r in runs if r["plan_calls"] > 1)
+    return total / calls if calls else float("nan")
+
+
+def overhead_per_push(runs) -> float:
+    """Seconds per push a run spends outside planning and the world's pushes (adapting, tracking,
+    observing, and a plan call's setup beyond its planning time), pooled; NaN for rows without run
+    times."""
+    if not all("run_time_s" in r for r in runs):
+        return float("nan")
+    rest = sum(r["run_time_s"] - r["execute_time_s"] - r["plan_time_per_call_s"] * r["plan_calls"] for r in runs)
+    return rest / max(sum(r["pushes"] for r in runs), 1)
 
 
 def main():
@@ -56,7 +88,7 @@ def main():
         if m not in methods:
             raise SystemExit(f"error: {args.result} has no method {m!r} (it has {', '.join(sorted(methods))})")
     # the own object's pushes under the baseline's rule (the same rule, no adaptation) and the method's rule
-    own_rule = "none+predict" if "+predict" in args.method and "none+predict" in methods else args.baseline
+    own_rule = own_rule_of(args.method, methods, args.baseline)
     own = {"baseline_rule": by_seed(rows, args.own, args.baseline), "method_rule": by_seed(rows, args.own, own_rule)}
     rng = np.random.default_rng(0)
     out = {}
@@ -85,6 +117,10 @@ def main():
         entry["first_plan_time_ratio"] = first[1] / first[0]
         entry["plan_time_per_run_ratio"] = per_run[1] / per_run[0]
         entry["plan_time_per_call_ratio"] = per_call[1] / per_call[0]
+        # the replans alone: the per-call mean also depends on how many short replans a method makes
+        replan_calls = [replan_call_time([x[s] for s in seeds]) for x in (base, meth)]
+        entry["replan_call_time_ratio"] = replan_calls[1] / replan_calls[0]
+        entry["overhead_per_push_ms"] = [1000 * overhead_per_push([x[s] for s in seeds]) for x in (base, meth)]
         out[o] = {k: (float(v) if isinstance(v, (np.floating, float)) else v) for k, v in entry.items()}
         e = out[o]
         po, pb = e["pushes_minus_own_method_rule"], e["pushes_minus_own_baseline_rule"]
@@ -92,8 +128,8 @@ def main():
               f"95 % {e['replans_ratio_95'][0]:.2f}..{e['replans_ratio_95'][1]:.2f}); pushes {e['pushes_method']:.2f}, "
               f"own {po['own_pushes']:.2f} ({po['own_rule']}): {po['mean']:+.2f} ± {po['standard_error']:.2f}, "
               f"own {pb['own_pushes']:.2f} ({pb['own_rule']}): {pb['mean']:+.2f} ± {pb['standard_error']:.2f}; "
-              f"first plan x{e['first_plan_time_ratio']:.2f}, per call x{e['plan_time_per_call_ratio']:.2f}, per run "
-              f"x{e['plan_time_per_run_ratio']:.2f}")
+              f"first plan x{e['first_plan_time_ratio']:.2f}, per call x{e['plan_time_per_call_ratio']:.2f}, per replan "
+              f"x{e['replan_call_time_ratio']:.2f}, per run x{e['plan_time_per_run_ratio']:.2f}")
     dest = args.out or str(Path(args.result).with_name(Path(args.result).stem + "_targets.json"))
     save(dest, {"source": args.result, "method": args.method, "baseline": args.baseline, "own": args.own,
                 "from_index": args.from_index, "objects": out})

@@ -83,7 +83,7 @@ def run_sequence(job):
                            planner_options={"risk": risk} if risk else None, memory=memory)
         calls = len(rec.plans)
         rows.append({"object": name, "method": variant, "seed": seed, "sequence_index": k, "success": rec.success,
-                     "pushes": rec.num_pushes, "replans": rec.num_replans, "plan_calls": calls,
+                     "reason": rec.reason, "pushes": rec.num_pushes, "replans": rec.num_replans, "plan_calls": calls,
                      "plan_time_per_call_s": sum(p.planning_time_s for p in rec.plans) / max(calls, 1),
                      "first_plan_time_s": rec.plans[0].planning_time_s if rec.plans else None,
                      # the run's wall time, and of it the world's pushes (the rest: planning, adapting, tracking)

@@ -96,7 +96,10 @@ def _realism_options(f):
 
 
 RUN_OPTIMIZE_DEFAULT = "all"  # pokeplan run: the measured choice (experiments/results/closed_loop_scenes/summary.json)
-RUN_TRACK_DEFAULT = False
+# pokeplan run's execution rules, the measured choice: replans fall to a third or less and pushes do not rise
+# (experiments/results/bench_track.json, bench_track_optimized.json, bench_track_u_trap.json)
+RUN_REPLAN_DEFAULT = "prediction"
+RUN_TRACK_DEFAULT = True
 ADAPT_DEFAULT = True  # the measured choice: fewer pushes and replans with a wrong centre of mass, none lost with the right one (experiments/results/bench_adapt.json)
 
 
@@ -781,12 +784,14 @@ def plan(goal, overhang, com_margin, start, model_name, scene, planner_name, tim
 @click.option("--optimize-iterations", default=None, type=int,
               help="With --optimize first|all: the optimiser's budget of extension attempts per plan "
                    "(reproducible on any machine) [default: the time limit only].")
-@click.option("--replan", type=click.Choice(["deviation", "prediction"]), default="deviation", show_default=True,
-              help="deviation: replan when the object leaves the plan by more than the thresholds; prediction: "
-                   "then only if the rest of the plan, predicted by the (adapted) model, misses the goal.")
-@click.option("--track/--no-track", default=RUN_TRACK_DEFAULT, show_default=True,
+@click.option("--replan", type=click.Choice(["deviation", "prediction"]), default=None,
+              help="For --policy kayser. deviation: replan when the object leaves the plan by more than the "
+                   "thresholds; prediction: then only if the rest of the plan, predicted by the (adapted) model, "
+                   f"misses the goal.  [default: {RUN_REPLAN_DEFAULT}]")
+@click.option("--track/--no-track", default=None,
               help="For --policy kayser: each push is the one near the plan's that the (adapted) model predicts "
-                   "lands closest to the plan's next pose (pokeplan.tracking).")
+                   f"lands closest to the plan's next pose (pokeplan.tracking).  [default: "
+                   f"{'track' if RUN_TRACK_DEFAULT else 'no-track'}]")
 @_contact_prior_option
 @click.option("--memory", "memory_path", type=click.Path(dir_okay=False), default=None,
               help="This object's memory (JSON, made if missing): adaptation first learns from the pushes of "
@@ -810,9 +815,12 @@ def run_cmd(goal, overhang, com_margin, start, object_name, model_name, scene, p
         from .bench import EDGE_WORLD
 
         world = EDGE_WORLD  # PyBullet on a table with edges: an object pushed too far falls off
-    if policy != "kayser" and (replan != "deviation" or optimize_iterations is not None or track):
+    if policy != "kayser" and (replan is not None or optimize_iterations is not None or track is not None):
         raise PokeplanError("--replan, --track and --optimize-iterations are for --policy kayser (it plans); "
                             f"{policy} does not")
+    if policy == "kayser":  # the planning policy's execution rules (the other policies have none)
+        replan = RUN_REPLAN_DEFAULT if replan is None else replan
+        track = RUN_TRACK_DEFAULT if track is None else track
     if optimize_iterations is not None and (optimize == "none" or scorer != "model"):
         raise PokeplanError("--optimize-iterations needs --optimize first or all, with --scorer model")
     options = ExecutionOptions(position_threshold=position_threshold, orientation_threshold=orientation_threshold,
@@ -820,7 +828,7 @@ def run_cmd(goal, overhang, com_margin, start, object_name, model_name, scene, p
                                adapt=adapt and policy == "kayser",
                                optimize=optimize if policy == "kayser" and scorer == "model" else None,
                                optimize_time_limit=optimize_time_limit, optimize_iterations=optimize_iterations,
-                               replan=replan, track=track)
+                               replan=replan or "deviation", track=bool(track))
     frames = [] if record else None
     policy = policy_name(policy, scorer)
     if pushnet_path and "pushnet" not in policy:

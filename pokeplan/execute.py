@@ -10,12 +10,18 @@ the rest of the plan's pushes are predicted from the observed pose (with the
 adapted model when the run adapts), and the plan is kept, its expected poses
 updated, when those predictions stay collision-free and end in the run's
 success region; only a plan the model says no longer succeeds is replanned.
+With ``track=True`` (:mod:`pokeplan.tracking`) each push is the one near the
+plan's that the current model predicts lands closest to the plan's next pose;
+the prediction of the rest of a plan then tracks it the same way, and a kept
+plan keeps its own poses as the reference the pushes steer back to.
 ``run(goal, memory=...)`` starts the run's adaptation from the pushes of the
 object's earlier runs and adds this run's (:mod:`pokeplan.memory`).
 
-Pushes are object-centric: the next control (s, beta, d) of the plan is
-applied to the object where it *is* (the observed pose), not where the plan
-expected it, and the executor hands the world-frame push to ``execute``.
+Pushes are object-centric: the next control (s, beta, d) of the plan (or,
+with ``track``, the push chosen near it) is applied to the object where it
+*is* (the observed pose), not where the plan expected it, and the executor
+hands the world-frame push to ``execute``. Adaptation and the memory learn
+from the pushes executed.
 
 The world is two callables, so a real robot plugs in the same way as the
 PyBullet world (:class:`SimulatedWorld`):
@@ -42,7 +48,7 @@ from .memory import ObjectMemory
 from .objects import ObjectSpec, Push
 from .planner import GoalRegion, OverhangGoal, Plan, Planner, PlanningError
 from .search.problem import MAX_ITERATIONS
-from .tracking import tracking_control
+from .tracking import TrackingOptions, tracking_control
 from . import validate
 from .validate import integer, number
 from .worlds import ObjectLost, check_world
@@ -83,11 +89,12 @@ class ExecutionOptions:
     ``plan_time_limit``). optimize_iterations: a budget of the optimiser's
     extension attempts for each optimised plan, which makes runs the same on
     every machine (None: the planner's options; the time limit still holds).
+    Every replan passes the last executed push to the
+    planner, so its first push prefers a contact near it.
     track: follow the plan's poses with :func:`pokeplan.tracking.tracking_control`: each push is
     the one near the plan's whose outcome from the observed pose the current (adapted) model
     predicts closest to the plan's next pose, instead of the plan's control unchanged.
-    Every replan passes the last executed push to the
-    planner, so its first push prefers a contact near it.
+    tracking: the lattice it searches (:class:`pokeplan.tracking.TrackingOptions`; None: the defaults).
     """
 
     position_threshold: float = 0.01
@@ -102,6 +109,7 @@ class ExecutionOptions:
     optimize_iterations: int | None = None
     replan: str = "deviation"
     track: bool = False
+    tracking: TrackingOptions | None = None
 
     def __post_init__(self):
         if self.replan not in REPLAN_RULES:
@@ -117,6 +125,8 @@ class ExecutionOptions:
                 raise InvalidArgumentType(f"{name} must be True or False, got {getattr(self, name)!r:.30}")
         if self.adapt_options is not None and not isinstance(self.adapt_options, AdaptOptions):
             raise InvalidArgumentType(f"adapt_options must be AdaptOptions, got {type(self.adapt_options).__name__}")
+        if self.tracking is not None and not isinstance(self.tracking, TrackingOptions):
+            raise InvalidArgumentType(f"tracking must be TrackingOptions, got {type(self.tracking).__name__}")
         integer(self.max_pushes, "max_pushes", 1, MAX_PUSHES)
         number(self.position_threshold, "position_threshold", 0.0, 1.0, low_open=True, unit="m")
         number(self.orientation_threshold, "orientation_threshold", 0.0, math.pi, low_open=True, unit="rad")
@@ -372,7 +382,7 @@ class Executor:
             return np.asarray(control, float)
         return tracking_control(self.planner.model, self.spec, pose, control, reference, self.planner.options.bounds,
                                 (opt.position_threshold, opt.orientation_threshold),
-                                self.planner._checkers(target)[1].push_valid)
+                                self.planner._checkers(target)[1].push_valid, opt.tracking)
 
     def _predicted_rest(self, plan: Plan, k: int, pose, region, target, expected) -> np.ndarray | None:
         """The poses (from ``pose`` on) that the plan's pushes ``k:`` reach by the planner's current

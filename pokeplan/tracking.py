@@ -16,8 +16,9 @@ seed): the contact moved along the perimeter by up to ``contact_step`` × 2
 by ``1 ± distance_step`` × {1, 2}, 125 candidates in one model call, clipped
 to the exploration bounds. The cost is the predicted pose's distance to the
 target, each component in units of its replan threshold (m / m, rad / rad),
-squared and summed. The plan's own control wins ties, and a candidate is
-taken only when its push is collision-free (the planner's checks).
+squared and summed. The plan's own control wins ties, and another candidate
+is taken only when its push is collision-free (the planner's checks); the
+plan's own control is returned unchecked, as an untracked executor applies it.
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ from .validate import number
 __all__ = ["TrackingOptions", "tracking_control"]
 
 _STEPS = np.array([-2.0, -1.0, 0.0, 1.0, 2.0])
+_S_MAX = np.nextafter(1.0, 0.0)  # s lies in [0, 1): np.mod can round up to 1.0
 
 
 @dataclass(frozen=True)
@@ -55,7 +57,7 @@ def candidate_controls(control, perimeter: float, bounds, options: TrackingOptio
     s, beta, d = (float(v) for v in np.asarray(control, float).reshape(3))
     ds, db, dd = np.meshgrid(_STEPS * options.contact_step / perimeter, _STEPS * options.beta_step,
                              _STEPS * options.distance_step, indexing="ij")
-    c = np.column_stack([np.mod(s + ds.ravel(), 1.0), beta + db.ravel(), d * (1.0 + dd.ravel())])
+    c = np.column_stack([np.minimum(np.mod(s + ds.ravel(), 1.0), _S_MAX), beta + db.ravel(), d * (1.0 + dd.ravel())])
     c[:, 1] = np.clip(c[:, 1], -bounds.beta_max * (1 - 1e-9), bounds.beta_max * (1 - 1e-9))
     c[:, 2] = np.clip(c[:, 2], bounds.d_min, bounds.d_max)
     return c

@@ -57,7 +57,7 @@ class ScriptedRobot:
 
 
 class ShovedRobot(ScriptedRobot):
-    """The object moves as the model predicts, but the first push is shoved 3 cm sideways: a replan."""
+    """The object moves as the model predicts, but after the first push it is shoved 3 cm sideways (+y)."""
 
     def execute(self, push):
         super().execute(push)

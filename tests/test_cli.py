@@ -111,7 +111,8 @@ def test_scenes_lists_builtins():
 
 
 @pytest.mark.parametrize("extra, message", [
-    (["--policy", "grp", "--replan", "prediction"], "--replan and --optimize-iterations are for --policy kayser"),
+    (["--policy", "grp", "--replan", "prediction"], "--replan, --track and --optimize-iterations are for --policy kayser"),
+    (["--policy", "grp", "--no-track"], "--replan, --track and --optimize-iterations are for --policy kayser"),
     (["--optimize", "none", "--optimize-iterations", "50"], "--optimize-iterations needs --optimize first or all"),
     (["--replan", "sometimes"], "Invalid value for '--replan'"),
 ])

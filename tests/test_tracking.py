@@ -35,7 +35,8 @@ def test_the_lattice_lies_around_the_control_within_the_bounds():
     assert np.all(np.abs(c[:, 1]) < bounds.beta_max) and np.all((c[:, 2] >= bounds.d_min) & (c[:, 2] <= bounds.d_max))
     np.testing.assert_allclose(np.unique(np.round(c[:, 0] - CONTROL[0], 9)) * 0.4, [-0.01, -0.005, 0, 0.005, 0.01])
     edge = candidate_controls([0.995, 0.48, 0.075], 0.4, bounds, TrackingOptions())  # wraps s, clips beta and d
-    assert edge[:, 0].max() < 1 and edge[:, 0].min() >= 0 and edge[:, 1].max() < 0.5 and edge[:, 2].max() == 0.08
+    np.testing.assert_allclose(np.unique(np.round(edge[:, 0], 9)), [0.0075, 0.02, 0.97, 0.9825, 0.995])
+    assert edge[:, 0].max() < 1 and edge[:, 1].max() < 0.5 and edge[:, 2].max() == 0.08
     with pytest.raises(InvalidArgument, match="beta_step"):
         TrackingOptions(beta_step=-0.1)
 
@@ -60,6 +61,16 @@ def test_tracking_finds_the_push_that_lands_on_the_plans_next_pose(model):
     assert np.array_equal(tracking_control(model, spec, POSE, CONTROL, target, PushBounds(), THRESHOLDS,
                                            lambda *a: seen.append(a) or False), CONTROL)
     assert len(seen) > 0
+    # the best candidate in collision: the next best collision-free one, still nearer than the plan's
+    second = tracking_control(model, spec, POSE, CONTROL, target, PushBounds(), THRESHOLDS,
+                              lambda pose, c, end: not np.allclose(c, chosen))
+    assert not np.allclose(second, chosen) and not np.allclose(second, CONTROL)
+
+    def miss(c):
+        end = predicted(model, spec, POSE, c)
+        return np.hypot(*(end[:2] - target[:2])) / 0.01, abs(se2.angle_difference(end[2], target[2])) / 0.1
+
+    assert sum(v ** 2 for v in miss(second)) < sum(v ** 2 for v in miss(CONTROL))
 
 
 def test_tracking_steers_a_shoved_object_back_towards_the_plan(model):
@@ -85,8 +96,29 @@ def test_tracking_steers_a_shoved_object_back_towards_the_plan(model):
         return np.hypot(*(rec.steps[1].observed_pose[:2] - target[:2]))
 
     assert off(tracked) < off(plain) - 0.003
+
+
+def test_tracking_options_are_checked():
     with pytest.raises(InvalidArgumentType, match="track must be True or False"):
         ExecutionOptions(track="yes")
+    with pytest.raises(InvalidArgumentType, match="tracking must be TrackingOptions"):
+        ExecutionOptions(track=True, tracking={"beta_step": 0.1})
+
+
+def test_a_lattice_of_one_push_tracks_nothing(model):
+    """TrackingOptions reach the executor: with every step 0 the lattice is the plan's push alone,
+    so a tracked run is the untracked one."""
+    planner = Planner(model, max_iterations=5000)
+
+    def pushes(**kw):
+        robot = ShovedRobot(model, (0, 0, 0))
+        options = ExecutionOptions(position_threshold=0.1, orientation_threshold=1.0, max_pushes=2, **kw)
+        Executor(planner, robot.observe, robot.execute, options).run((0.25, 0.1, 0.5), seed=2)
+        return np.array([p.control for p in robot.pushes])
+
+    none = TrackingOptions(contact_step=0.0, beta_step=0.0, distance_step=0.0)
+    np.testing.assert_array_equal(pushes(track=True, tracking=none), pushes())
+    assert not np.array_equal(pushes(track=True), pushes())
 
 
 def test_with_prediction_a_tracked_plan_keeps_its_poses_as_the_reference(model):
@@ -102,4 +134,48 @@ def test_with_prediction_a_tracked_plan_keeps_its_poses_as_the_reference(model):
     assert rec.success and rec.num_replans == 0 and "(kept)" in rec.steps[0].why
     for step, planned in zip(rec.steps[1:], rec.plans[0].poses[2:]):
         np.testing.assert_allclose(step.planned_pose, planned)
-    np.testing.assert_allclose(memory.features, spec.features(np.array([p.control for p in robot.pushes])))
+    executed = np.array([p.control for p in robot.pushes])
+    assert any(not np.allclose(c, p) for c, p in zip(executed[1:], rec.plans[0].controls[1:]))  # tracking acted
+    np.testing.assert_allclose(memory.features, spec.features(executed))
+
+
+def test_in_pybullet_tracking_keeps_an_unseen_centre_of_mass_closer_to_the_plan():
+    """box_corner (its centre of mass 2.8 cm off) planned with box_com, which adapts its estimate of
+    that centre push by push, under thresholds loose enough that the first plan is followed to its
+    end: tracking the plan's poses lands the pushes after the first nearer them than the plan's own
+    pushes do (the first push is the same: nothing is known yet)."""
+    from pokeplan.adapt import AdaptOptions
+    from pokeplan.bench import simulate_run
+
+    def run(track):
+        options = ExecutionOptions(position_threshold=0.2, orientation_threshold=3.0, track=track, max_pushes=4,
+                                   adapt=True, adapt_options=AdaptOptions(method="auto"))
+        rec = simulate_run((0.2, 0.1, 1.0), object_name="box_corner", model="box_com", seed=0, options=options)
+        return rec, [np.hypot(*(s.observed_pose[:2] - s.planned_pose[:2])) for s in rec.steps]
+
+    (plain, off_plain), (tracked, off_tracked) = run(False), run(True)
+    assert plain.num_replans == 0 and tracked.num_replans == 0 and len(off_plain) >= 3 and len(off_tracked) >= 3
+    assert np.isclose(off_plain[0], off_tracked[0])
+    assert np.mean(off_tracked[1:]) < 0.7 * np.mean(off_plain[1:])
+
+
+def test_pokeplan_run_tracks_and_replans_by_prediction_by_default():
+    """The CLI's default is the measured choice: the same run as --track --replan prediction, and
+    not the run of Kayser's rule with the plan's pushes unchanged."""
+    import json
+
+    from click.testing import CliRunner
+
+    from pokeplan.cli import main
+
+    base = ["run", "--goal", "0.2,0.1,60deg", "--object", "box_corner", "--model", "box_com", "--json",
+            "--optimize", "none"]
+
+    def steps(*extra):
+        res = CliRunner().invoke(main, [*base, *extra])
+        assert res.exit_code == 0, res.output
+        return [(s["push"]["s"], s["push"]["beta"], s["observed_pose"]) for s in json.loads(res.output)["steps"]]
+
+    default = steps()
+    assert default == steps("--track", "--replan", "prediction")
+    assert default != steps("--no-track", "--replan", "deviation")
