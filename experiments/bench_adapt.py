@@ -4,7 +4,8 @@ Usage (from the repository root):
     python experiments/bench_adapt.py [--trials 20] [--seed 0] [--workers 2] [--model box_uniform]
         [--objects box_uniform,box_biased,box_corner] [--fresh-centres 0]
         [--methods none,auto,auto+predict,auto+predict+track@box_com,auto+predict+memory@box_com] [--sequence 1]
-        [--scene u_trap] [--risk 0] [--optimize-iterations N] [--out experiments/results/bench_adapt.json]
+        [--scene u_trap] [--risk 0] [--optimize-iterations N] [--noise obs=0.002,0.02 --noise exec=0.003,0.05]
+        [--randomize friction=0.7:1.3] [--out experiments/results/bench_adapt.json]
 
 Every object in ``--objects`` is simulated in PyBullet and planned for with ``--model`` (a model of
 the uniform box: box_biased and box_corner have their centre of mass elsewhere, which the model
@@ -58,7 +59,7 @@ def run_sequence(job):
     from pokeplan.memory import ObjectMemory
     from pokeplan.objects import load_object
 
-    obj, model, variant, queries, scene, risk, optimize_iterations = job
+    obj, model, variant, queries, scene, risk, optimize_iterations, realism = job
     name = obj if isinstance(obj, str) else obj.name
     spec = load_object(obj) if isinstance(obj, str) else obj
     method, suffixes, model_name = parse_variant(variant)
@@ -80,7 +81,7 @@ def run_sequence(job):
     for k, (goal, start, seed) in enumerate(queries):
         rec = simulate_run(goal, start, obj, model, scene, "kayser", "both", seed=seed, success_tolerance=tol,
                            plan_tolerance=_planner_tolerance("both", tol), options=opts,
-                           planner_options={"risk": risk} if risk else None, memory=memory)
+                           planner_options={"risk": risk} if risk else None, memory=memory, realism=realism)
         calls = len(rec.plans)
         rows.append({"object": name, "method": variant, "seed": seed, "sequence_index": k, "success": rec.success,
                      "reason": rec.reason, "pushes": rec.num_pushes, "replans": rec.num_replans, "plan_calls": calls,
@@ -129,8 +130,20 @@ def main():
                     help="run the trials in sequences of this many, one after another per object and method; a "
                          "+memory method carries what each run learned (pokeplan.memory) into the next of its "
                          "sequence")
+    ap.add_argument("--noise", action="append", default=[],
+                    help="as pokeplan run's --noise (obs=SXY,STHETA, exec=LAT,DIR[,SCALE]; repeatable), seeded by "
+                         "each run's seed")
+    ap.add_argument("--randomize", default=None, help="as pokeplan run's --randomize (friction=LO:HI,mass=LO:HI,com=R)")
     ap.add_argument("--out", default="experiments/results/bench_adapt.json")
     args = ap.parse_args()
+    from pokeplan.errors import PokeplanError
+    from pokeplan.worlds.realism import parse_realism
+
+    try:
+        realism = parse_realism(args.noise, args.randomize)
+    except PokeplanError as exc:
+        raise SystemExit(f"error: {exc}")
+    realism = realism if realism.active else None
     from pokeplan.adapt import ADAPT_METHODS
     from pokeplan.bench import SCENE_QUERIES, make_trials
 
@@ -158,7 +171,7 @@ def main():
         trials = make_trials(["both"], ["box_uniform"], args.trials, seed=args.seed)  # goals depend on seed, task, index only
         queries = [(t.goal, t.start, t.index) for t in trials]
     chunks = [queries[i:i + args.sequence] for i in range(0, len(queries), args.sequence)]
-    jobs = [(o, args.model, m, chunk, args.scene, args.risk, args.optimize_iterations)
+    jobs = [(o, args.model, m, chunk, args.scene, args.risk, args.optimize_iterations, realism)
             for o in objects for m in methods for chunk in chunks]
     t0 = time.perf_counter()
     with mp.get_context("spawn").Pool(args.workers) as pool:
