@@ -349,7 +349,7 @@ class Executor:
             plan_time = 0.0
             in_goal = region.contains(pose[None])[0]
             deviated = not in_goal and (dp > opt.position_threshold or da > opt.orientation_threshold)
-            rest = (self._predicted_rest(plan, i + 1, pose, region, target, expected)
+            rest = (self._predicted_rest(plan, i + 1, pose, region, target)
                     if deviated and opt.replan == "prediction" else None)
             if rest is not None:  # off the plan, but its remaining pushes still reach the goal: keep it
                 if not opt.track:  # (tracking steers back to the plan's poses: they stay its reference)
@@ -384,11 +384,11 @@ class Executor:
                                 (opt.position_threshold, opt.orientation_threshold),
                                 self.planner._checkers(target)[1].push_valid, opt.tracking)
 
-    def _predicted_rest(self, plan: Plan, k: int, pose, region, target, expected) -> np.ndarray | None:
+    def _predicted_rest(self, plan: Plan, k: int, pose, region, target) -> np.ndarray | None:
         """The poses (from ``pose`` on) that the plan's pushes ``k:`` reach by the planner's current
-        model (with ``options.track``, each push tracking the plan's next pose in ``expected``), or
-        None when they end outside ``region`` (the run's success region) or a push collides (the
-        planner's checks for ``target``)."""
+        model (with ``options.track``, each push tracking the plan's next pose, which stays the
+        reference of a tracked plan), or None when they end outside ``region`` (the run's success
+        region) or a push collides (the planner's checks for ``target``)."""
         controls = plan.controls[k:]
         if len(controls) == 0:
             return None
@@ -396,7 +396,8 @@ class Executor:
         poses, executed = [np.asarray(pose, float)], []
         if self.options.track:
             for j, c in enumerate(controls):
-                executed.append(self._control(c, poses[-1], expected[k + j + 1], target))
+                executed.append(self._control(c, poses[-1], plan.poses[k + j + 1], target))
+                # predicted alone, as the executor's one push: a batch of 125 can differ in the last bits
                 poses.append(se2.compose(poses[-1], model.predict(self.spec.features(executed[-1][None]))[0]))
         else:
             executed = controls
