@@ -66,18 +66,22 @@ class CollisionChecker:
             object's footprint (the table's edge an object is pushed over: its footprint may
             overhang it); the object's centre of mass must then stay ``com_margin`` (m) inside
             it. The pusher always stays inside the workspace.
+        workspace_margin: how far (m) the object's footprint must stay inside the workspace's
+            walls (the open edge excepted); the planner's checker keeps plans this far from
+            them (:attr:`pokeplan.search.problem.PlannerOptions.workspace_margin`).
 
     The FCL objects are built once here; checks only move them.
     """
 
     def __init__(self, scene: Scene, spec: ObjectSpec, pusher_radius: float = 0.01, clearance: float = 0.005,
                  step_translation: float = 0.005, step_rotation: float = 0.05, open_edge: str | None = None,
-                 com_margin: float = 0.02):
+                 com_margin: float = 0.02, workspace_margin: float = 0.0):
         from .search.goal import EDGES
 
         if open_edge is not None and open_edge not in EDGES:
             raise InvalidArgument(f"open_edge must be one of {', '.join(EDGES)} or None, got {open_edge!r:.20}")
         self.open_edge, self.com_margin = open_edge, float(com_margin)
+        self.workspace_margin = float(workspace_margin)
         fcl = _fcl()
         self._fcl = fcl
         self.scene = scene
@@ -177,17 +181,18 @@ class CollisionChecker:
         return None
 
     def in_workspace(self, poses, com_margin: float | None = None) -> np.ndarray:
-        """True where the whole footprint at poses (N, 3) lies inside the workspace (with an
-        ``open_edge``: inside it but for that side, and the centre of mass ``com_margin`` inside it;
-        the argument overrides the checker's margin)."""
+        """True where the whole footprint at poses (N, 3) lies inside the workspace, ``workspace_margin``
+        inside its walls (with an ``open_edge``: inside it but for that side, and the centre of mass
+        ``com_margin`` inside it; the argument overrides the checker's com margin)."""
         poses = np.atleast_2d(poses)
         pts = se2.transform_points(poses, self._vertices)  # (N, M, 2)
+        m = self.workspace_margin
         if self.open_edge is None:
-            return np.all(self.scene.contains(pts), axis=-1)
+            return np.all(self.scene.contains(pts, m), axis=-1)
         x0, x1, y0, y1 = self.scene.workspace
-        lo, hi = np.array([x0, y0]), np.array([x1, y1])
+        lo, hi = np.array([x0 + m, y0 + m]), np.array([x1 - m, y1 - m])
         k, sign = (0 if self.open_edge[1] == "x" else 1), (1.0 if self.open_edge[0] == "+" else -1.0)
-        edge = (hi if sign > 0 else lo)[k]
+        edge = (x1 if sign > 0 else x0) if k == 0 else (y1 if sign > 0 else y0)  # the table's edge itself
         (hi if sign > 0 else lo)[k] = sign * np.inf  # the open side bounds nothing
         inside = np.all((pts >= lo) & (pts <= hi), axis=(-1, -2))
         com = se2.transform_points(poses, np.asarray([self.spec.com_offset], float))[:, 0]  # (N, 2)
@@ -280,6 +285,9 @@ class CollisionChecker:
     def why_invalid(self, pose) -> str | None:
         """A sentence saying why the object cannot be at ``pose``, or None if it can."""
         if not self.in_workspace(pose)[0]:
+            if self.workspace_margin > 0 and self.open_edge is None and np.all(
+                    self.scene.contains(se2.transform_points(np.atleast_2d(pose), self._vertices)[0])):
+                return f"it is within {self.workspace_margin * 1000:g} mm of the workspace's edge"
             return "it is (partly) outside the workspace"
         name = self.pose_obstacle(pose)
         return f"it collides with obstacle {name!r}" if name else None

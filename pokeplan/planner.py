@@ -276,12 +276,10 @@ class Planner:
                 if getattr(self.options, name) != off:
                     raise InvalidArgument(f"{name} needs the Kayser planner; OMPL's {planner.upper()} scores no "
                                           "candidates (use planner 'kayser')")
-        # the query's poses are judged against the real obstacles, the plan against the grown ones
+        # the query's poses are judged against the real obstacles and walls, the plan with the margins
         self.exact_checker = CollisionChecker(self.scene, self.spec, self.options.pusher_radius,
                                               self.options.clearance)
-        self.checker = (CollisionChecker(self.scene.inflated(self.options.obstacle_margin), self.spec,
-                                         self.options.pusher_radius, self.options.clearance)
-                        if self.options.obstacle_margin > 0 and self.scene.obstacles else self.exact_checker)
+        self.checker = self._planning_checker(self.exact_checker)
         self._bounds_cache: dict = {}
         self._edge_checkers: dict = {}
 
@@ -298,6 +296,17 @@ class Planner:
         object and scene; ``along`` (m, world) places its representative pose along the edge."""
         return OverhangGoal.for_object(self.spec, edge, overhang, self.scene.workspace, com_margin, along)
 
+    def _planning_checker(self, exact: CollisionChecker, **edge) -> CollisionChecker:
+        """The checker plans are made with: the obstacles grown by ``obstacle_margin`` and the
+        walls moved in by ``workspace_margin`` (``exact`` itself when both are 0); ``edge``: the
+        open edge and com margin of an overhang goal."""
+        o = self.options
+        grow = o.obstacle_margin > 0 and bool(self.scene.obstacles)
+        if not grow and o.workspace_margin <= 0:
+            return exact
+        return CollisionChecker(self.scene.inflated(o.obstacle_margin) if grow else self.scene, self.spec,
+                                o.pusher_radius, o.clearance, workspace_margin=o.workspace_margin, **edge)
+
     def _checkers(self, goal):
         """(exact, planning) collision checkers for a goal: an overhang goal opens its edge."""
         if not isinstance(goal, OverhangGoal):
@@ -307,9 +316,7 @@ class Planner:
             o = self.options
             exact = CollisionChecker(self.scene, self.spec, o.pusher_radius, o.clearance, open_edge=goal.edge,
                                      com_margin=goal.com_margin)
-            planning = (CollisionChecker(self.scene.inflated(o.obstacle_margin), self.spec, o.pusher_radius,
-                                         o.clearance, open_edge=goal.edge, com_margin=goal.com_margin)
-                        if o.obstacle_margin > 0 and self.scene.obstacles else exact)
+            planning = self._planning_checker(exact, open_edge=goal.edge, com_margin=goal.com_margin)
             self._edge_checkers[key] = (exact, planning)
         return self._edge_checkers[key]
 
@@ -328,9 +335,10 @@ class Planner:
         ``start`` and ``goal`` are poses (x, y, theta); theta is wrapped to
         [-pi, pi]. ``seed`` is a non-negative integer.
 
-        ``start_may_touch``: the start may overlap an obstacle (an executed push
-        left the object against a wall); the Kayser planner then accepts first
-        pushes that end in a valid pose with a free pusher path.
+        ``start_may_touch``: the start may overlap an obstacle or reach past the
+        workspace's edge, its centre inside (an executed push left the object
+        there); the planner then accepts first pushes that end in a valid pose
+        with a free pusher path inside the workspace.
         ``previous_push``: the :class:`pokeplan.objects.Push` executed just
         before (after a replan); the first push then prefers a contact near it,
         and its pusher travel is costed. ``optimize``: True or False overrides
@@ -367,13 +375,15 @@ class Planner:
         if previous_push is not None and not hasattr(previous_push, "end_world"):
             raise InvalidArgumentType(f"previous_push must be a pokeplan.objects.Push, got "
                                       f"{type(previous_push).__name__}")
-        touching_allowed = start_may_touch and self.planner_name == "kayser"
-        # after a push the object may rest on a wall, or (an overhang goal) with its centre of mass
-        # nearer the open edge than the margin but still on the table: the first push must fix that
-        if not (touching_allowed and bool(exact.in_workspace(start, com_margin=0.0)[0])):
+        touching_allowed = start_may_touch
+        # after a push the object may rest on a wall, reach past the workspace's edge with its centre
+        # inside, or (an overhang goal) have its centre of mass nearer the open edge than the margin
+        # but still on the table: the first push must fix that
+        inside = bool(exact.in_workspace(start, com_margin=0.0)[0]) or bool(self.scene.contains(start[None, :2])[0])
+        if not (touching_allowed and inside):
             self.check_pose(start, "start", exact)
             # a start free of the real obstacles but within the margin: the first push must leave it
-            touching_allowed = self.planner_name == "kayser" and (touching_allowed or not checker.pose_valid(start))
+            touching_allowed = touching_allowed or not checker.pose_valid(start)
         if isinstance(goal, OverhangGoal):
             region = goal
         else:
@@ -411,9 +421,11 @@ class Planner:
         si = oc.SpaceInformation(space, cspace)
         checker = problem.checker
 
+        start = tuple(problem.start) if problem.start_touching else None  # a start within a margin
+
         def valid(state):
             x, y, yaw = state.getX(), state.getY(), state.getYaw()
-            return math.isfinite(x) and checker.pose_valid((x, y, yaw))
+            return math.isfinite(x) and ((x, y, yaw) == start or checker.pose_valid((x, y, yaw)))
 
         si.setStateValidityChecker(valid)
 
@@ -421,7 +433,12 @@ class Planner:
             pose = np.array([state.getX(), state.getY(), state.getYaw()])
             u = np.array([min(control[0], np.nextafter(1.0, 0.0)), control[1], control[2]])
             nxt = problem.successors(pose, u[None])[0]
-            if not checker.push_valid(pose, u, nxt):
+            if tuple(pose) == start:  # leaving the margin: the pusher's path and the end pose must be free
+                st = problem.stroke(pose, u[None])
+                ok = checker.pose_valid(nxt) and problem.push_free(pose, nxt, st.prepush[0], st.end[0], True)
+            else:
+                ok = checker.push_valid(pose, u, nxt)
+            if not ok:
                 nxt[0] = math.nan  # the validity checker rejects it
             _set_pose(result, nxt)
 

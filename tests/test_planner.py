@@ -413,6 +413,34 @@ def test_plans_keep_the_obstacle_margin_but_start_and_goal_may_lie_within_it(mod
         planner.plan((-0.065, 0.0, 0.0), goal)
 
 
+@pytest.mark.parametrize("planner_name", ["kayser", "rrt"])
+def test_plans_keep_the_workspace_margin_and_a_start_within_it_is_left(model, spec, planner_name):
+    from pokeplan.collision import CollisionChecker
+
+    # the box's -y face 3 mm from the workspace's wall at y = -0.4 (a push ended a little off)
+    start, goal = (0.0, -0.367, 0.0), (0.0, -0.2, 0.0)
+    exact, kept = CollisionChecker(Scene(), spec), CollisionChecker(Scene(), spec, workspace_margin=0.005)
+    assert exact.pose_valid(start) and not kept.pose_valid(start)
+    plan = Planner(model, Scene(), planner=planner_name, max_iterations=3000).plan(start, goal, time_limit=60, seed=0)
+    assert plan.num_pushes >= 1 and (plan.status == "exact" or planner_name == "rrt")  # OMPL's RRT may end short
+    assert kept.poses_valid(plan.poses[1:]).all()  # the first push leaves the margin, the rest keeps it
+    # without the margin a plan along the wall comes nearer than it
+    along = (0.25, -0.365, 0.0)
+    near = [Planner(model, Scene(), workspace_margin=0.0, max_iterations=3000).plan(start, along, time_limit=60, seed=s)
+            for s in range(3)]
+    assert not all(kept.poses_valid(p.poses[1:]).all() for p in near)
+    # 1 mm past the wall: refused as a query, accepted after a push (start_may_touch), and left
+    past = (0.0, -0.371, 0.0)
+    with pytest.raises(PlanningError, match="start pose .* outside the workspace"):
+        Planner(model, Scene(), planner=planner_name).plan(past, goal)
+    plan = Planner(model, Scene(), planner=planner_name, max_iterations=3000).plan(past, goal, time_limit=60, seed=0,
+                                                                                  start_may_touch=True)
+    assert plan.num_pushes >= 1 and kept.poses_valid(plan.poses[1:]).all()
+    assert Scene().contains(plan.prepush_world).all()  # the pusher stays inside the workspace
+    with pytest.raises(PlanningError, match="start pose .* outside the workspace"):  # its centre outside
+        Planner(model, Scene(), planner=planner_name).plan((0.0, -0.401, 0.0), goal, start_may_touch=True)
+
+
 def test_a_replan_from_against_a_wall_starts_with_a_push_that_leaves_it(model, spec):
     scene = load_scene("wall_gap")
     start, goal = (-0.069, -0.1, 0.0), (-0.25, 0.0, 0.0)  # the box's +x face 1 mm into the south wall

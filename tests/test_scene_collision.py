@@ -87,6 +87,24 @@ def test_pose_validity(checker):
     assert list(checker.poses_valid(poses)) == [True, False, False, True]
 
 
+def test_the_workspace_margin_keeps_the_footprint_inside_the_walls_but_not_past_an_open_edge():
+    spec = load_object("box_uniform")  # 10 x 6 cm: at theta 0 its +x face is 5 cm from the centre
+    exact, kept = CollisionChecker(Scene(), spec), CollisionChecker(Scene(), spec, workspace_margin=0.005)
+    near = [0.447, 0.0, 0.0]  # the face 3 mm from the wall at x = 0.5
+    assert exact.pose_valid(near) and not kept.pose_valid(near)
+    assert kept.why_invalid(near) == "it is within 5 mm of the workspace's edge"
+    assert kept.pose_valid([0.444, 0.0, 0.0]) and kept.pose_valid([0.0, -0.364, 0.0])
+    assert not kept.pose_valid([0.0, -0.366, 0.0])  # the -y face 4 mm from the wall at y = -0.4
+    assert "outside the workspace" in kept.why_invalid([0.47, 0.0, 0.0])
+    # an open edge (pushing over the table's edge): its side has no margin, the com margin counts
+    # from the table's edge itself, and the other walls keep theirs
+    edge = CollisionChecker(Scene(), spec, open_edge="+x", com_margin=0.02, workspace_margin=0.005)
+    assert edge.pose_valid([0.47, 0.0, 0.0])  # overhangs x = 0.5 by 2 cm, its centre 3 cm inside
+    assert not edge.pose_valid([0.485, 0.0, 0.0])  # the centre 1.5 cm inside: less than the com margin
+    assert CollisionChecker(Scene(), spec, open_edge="+x", com_margin=0.02).pose_valid([0.0, -0.366, 0.0])
+    assert not edge.pose_valid([0.0, -0.366, 0.0])
+
+
 def test_broad_phase_agrees_with_fcl(checker, rng):
     """The 2-D clearance shortcut never calls a colliding pose free."""
     poses = np.column_stack([rng.uniform(-0.45, 0.45, 400), rng.uniform(-0.35, 0.35, 400),

@@ -103,7 +103,11 @@ class PlannerOptions:
     make a plan reproducible regardless of machine speed. obstacle_margin: plans
     keep the object and the pusher this far (m) from every obstacle, so that a
     push that lands a few millimetres off the prediction does not end on a wall
-    (start and goal are checked against the obstacles as they are). shortcut:
+    (start and goal are checked against the obstacles as they are).
+    workspace_margin: plans keep the object's footprint this far (m) inside the
+    workspace's walls, for the same reason (a kept plan drifting by a push's
+    error would otherwise leave the workspace and end the run); start and goal
+    are checked against the workspace itself. shortcut:
     after the first solution, try greedy goal-directed branches from its nodes
     (earliest first) and keep any that needs fewer pushes, repeatedly, within as
     half the extension attempts the search took. scorer: an object with
@@ -154,6 +158,7 @@ class PlannerOptions:
     pusher_radius: float = 0.01
     clearance: float = 0.005
     obstacle_margin: float = 0.005
+    workspace_margin: float = 0.005
     shortcut: bool = True
     risk: float = 0.0
     contact_prior: object = field(default=None, compare=False, repr=False)
@@ -184,6 +189,7 @@ class PlannerOptions:
         number(self.pusher_radius, "pusher_radius", 0.0, 0.1, low_open=True, unit="m")
         number(self.clearance, "clearance", 0.0, 0.1, unit="m")
         number(self.obstacle_margin, "obstacle_margin", 0.0, 0.1, unit="m")
+        number(self.workspace_margin, "workspace_margin", 0.0, 0.1, unit="m")
         number(self.risk, "risk", 0.0, 1000.0)
         if self.optimize_iterations is not None:
             integer(self.optimize_iterations, "optimize_iterations", 1, MAX_ITERATIONS)
