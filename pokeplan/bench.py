@@ -388,16 +388,32 @@ def check_optimize_iterations(optimize_iterations: int | None) -> int | None:
     return validate.integer(optimize_iterations, "optimize_iterations", 1, MAX_ITERATIONS)
 
 
-def run_options(policy: str, max_pushes: int, adapt: bool, optimize_iterations: int | None) -> ExecutionOptions:
-    """The executor's options of one benchmark run: the push budget, adaptation (Kayser policies
-    only) and the optimiser's per-plan budget of extension attempts (the optimising policies)."""
-    return ExecutionOptions(max_pushes=max_pushes, adapt=adapt and policy.startswith("kayser"),
-                            optimize_iterations=optimize_iterations if policy in OPTIMIZING else None)
+def check_rule(replan: str, track: bool) -> tuple[str, bool]:
+    """The Kayser policies' execution rule: ``replan`` ("deviation", Kayser's rule, or "prediction")
+    and ``track`` (:attr:`ExecutionOptions.replan`, :attr:`ExecutionOptions.track`)."""
+    from .execute import REPLAN_RULES
+
+    if replan not in REPLAN_RULES:
+        raise InvalidArgument(f"replan must be one of {', '.join(REPLAN_RULES)}, got {replan!r:.30}")
+    if not isinstance(track, bool):
+        raise InvalidArgumentType(f"track must be True or False, got {track!r:.20}")
+    return replan, track
+
+
+def run_options(policy: str, max_pushes: int, adapt: bool, optimize_iterations: int | None,
+                replan: str = "deviation", track: bool = False) -> ExecutionOptions:
+    """The executor's options of one benchmark run: the push budget, adaptation and the execution
+    rule (replan, track; Kayser policies only) and the optimiser's per-plan budget of extension
+    attempts (the optimising policies)."""
+    kayser = policy.startswith("kayser")
+    return ExecutionOptions(max_pushes=max_pushes, adapt=adapt and kayser,
+                            optimize_iterations=optimize_iterations if policy in OPTIMIZING else None,
+                            replan=replan if kayser else "deviation", track=track and kayser)
 
 
 def run_trial(args) -> dict:
     """Run one (trial, policy) pair; returns a JSON-able row."""
-    trial, policy, max_pushes, pushnet, world, realism, adapt, optimize_iterations = args
+    trial, policy, max_pushes, pushnet, world, realism, adapt, optimize_iterations, replan, track = args
     one_torch_thread(policy)
     obj, _, model = trial.object.partition(":")
     model = model or obj
@@ -416,7 +432,7 @@ def run_trial(args) -> dict:
         rec = simulate_run(goal, trial.start, obj, model, scene, policy, task, seed=trial.index,
                            success_tolerance=_success_tolerance(task, tol),
                            plan_tolerance=_planner_tolerance(task, tol),
-                           options=run_options(policy, max_pushes, adapt, optimize_iterations),
+                           options=run_options(policy, max_pushes, adapt, optimize_iterations, replan, track),
                            pushnet=pushnet, world=world,
                            realism=realism)
         row = {"success": rec.success, "reason": rec.reason, "pushes": rec.num_pushes, "replans": rec.num_replans,
@@ -477,7 +493,7 @@ def read_rows(path, keys: dict | None = None) -> list[dict]:
 def run_bench(trials, policies, out: Path | None = None, workers: int = 2, max_pushes: int = 25,
               progress: Callable[[dict], None] | None = None, pushnet=None, world=None,
               realism=None, adapt: bool = False, backend=None, address: str | None = None,
-              optimize_iterations: int | None = None) -> list[dict]:
+              optimize_iterations: int | None = None, replan: str = "deviation", track: bool = False) -> list[dict]:
     """Run every (trial, policy), in parallel, appending rows to ``out`` (JSON lines).
 
     ``backend`` ("local", the default, or "ray"; :mod:`pokeplan.backends`) runs the trials,
@@ -491,9 +507,12 @@ def run_bench(trials, policies, out: Path | None = None, workers: int = 2, max_p
     robot) runs with one worker. ``adapt``: the Kayser policies adapt their model to each
     run's pushes (:mod:`pokeplan.adapt`). ``optimize_iterations``: the optimising policies'
     budget of extension attempts per plan (:attr:`ExecutionOptions.optimize_iterations`).
+    ``replan``, ``track``: the Kayser policies' execution rule (:func:`check_rule`; the
+    defaults are Kayser's: replan on a deviation, apply the plan's pushes unchanged).
     """
     policies, workers, max_pushes = check_run_args(policies, workers, max_pushes, pushnet)
     optimize_iterations = check_optimize_iterations(optimize_iterations)
+    replan, track = check_rule(replan, track)
     if not isinstance(adapt, bool):
         raise InvalidArgumentType(f"adapt must be True or False, got {adapt!r:.20}")
     if isinstance(trials, (str, bytes)) or not all(isinstance(t, Trial) for t in trials):
@@ -518,8 +537,8 @@ def run_bench(trials, policies, out: Path | None = None, workers: int = 2, max_p
     if out is not None and Path(out).exists():
         for r in read_rows(out):
             done[(r["key"], r["policy"])] = r
-    jobs = [(t, p, max_pushes, None if pushnet is None else str(pushnet), world, realism, adapt, optimize_iterations)
-            for t in trials for p in policies if (t.key, p) not in done]
+    jobs = [(t, p, max_pushes, None if pushnet is None else str(pushnet), world, realism, adapt, optimize_iterations,
+             replan, track) for t in trials for p in policies if (t.key, p) not in done]
     rows = [done[(t.key, p)] for t in trials for p in policies if (t.key, p) in done]
     try:
         fh = open(out, "a") if out is not None else None

@@ -97,7 +97,7 @@ def _realism_options(f):
 
 RUN_OPTIMIZE_DEFAULT = "all"  # pokeplan run: the measured choice (experiments/results/closed_loop_scenes/summary.json)
 # pokeplan run's execution rules, the measured choice: replans fall to a third or less and pushes do not rise
-# (experiments/results/bench_track.json, bench_track_optimized.json, bench_track_u_trap.json)
+# (experiments/results/bench_track.json, bench_track_optimized.json, bench_track_u_trap_margin.json)
 RUN_REPLAN_DEFAULT = "prediction"
 RUN_TRACK_DEFAULT = True
 ADAPT_DEFAULT = True  # the measured choice: fewer pushes and replans with a wrong centre of mass, none lost with the right one (experiments/results/bench_adapt.json)
@@ -987,11 +987,15 @@ def _open_memory(path, object_name, model_name, adapt, policy, inputs):
 @click.option("--optimize-iterations", default=None, type=int,
               help="For kayser_opt and kayser_opt_all: the optimiser's budget of extension attempts per plan "
                    "(reproducible on any machine) [default: 2 s per plan].")
+@click.option("--replan", type=click.Choice(["deviation", "prediction"]), default="deviation", show_default=True,
+              help="The Kayser policies' replan rule (as pokeplan run's; deviation is Kayser's, the protocol's).")
+@click.option("--track/--no-track", default=False, show_default=True,
+              help="The Kayser policies follow the plan's poses (as pokeplan run's --track).")
 @click.option("--json", "as_json", is_flag=True, help="Print all rows as JSON.")
 @_backend_option
 def bench(tasks, objects, policies, pushnet_path, n_trials, scenes, scene_objects, tight, overhang_trials, seed, workers,
-          out, quick, world, noise, randomize, protocol, repeats, models_dir, adapt, optimize_iterations, as_json,
-          backend, address):
+          out, quick, world, noise, randomize, protocol, repeats, models_dir, adapt, optimize_iterations, replan, track,
+          as_json, backend, address):
     """Push-Net's protocol (Tables I-III) for the Kayser planner and GRP, in PyBullet or any --world."""
     from tqdm import tqdm
 
@@ -1012,10 +1016,11 @@ def bench(tasks, objects, policies, pushnet_path, n_trials, scenes, scene_object
     if optimize_iterations is not None and not any(p in bm.OPTIMIZING for p in policy_list):
         raise PokeplanError("--optimize-iterations needs an optimising policy (kayser_opt or kayser_opt_all)")
     optimize_iterations = bm.check_optimize_iterations(optimize_iterations)
+    rule = _execution_rule(replan, track)
     if protocol == "pushnet":
         return _bench_pushnet_protocol(task_list, objects, policy_list, repeats, seed, models_dir, world, realism,
                                        pushnet_path, Path(out), as_json, workers, adapt, backend, address,
-                                       optimize_iterations)
+                                       optimize_iterations, rule)
     tols = ("pushnet", "tight") if tight else ("pushnet",)
     trial_list = bm.make_trials(task_list, obj_list, n_trials, seed, tols, scene_list,
                                 [o for o in scene_objects.split(",") if o], overhang=overhang_trials)
@@ -1034,22 +1039,42 @@ def bench(tasks, objects, policies, pushnet_path, n_trials, scenes, scene_object
     bm.check_rows_path(out_dir / "rows.jsonl")
     _check_resume_settings(out_dir, {"protocol": "standard", "seed": seed, "adapt": adapt,
                                      "world": factory_name(world), "realism": realism.describe(),
-                                     "optimize_iterations": optimize_iterations})
+                                     "optimize_iterations": optimize_iterations, **rule})
     bar = tqdm(total=len(trial_list) * len(policy_list), desc="bench", unit="run", file=sys.stderr, delay=0.5,
                disable=as_json or None)
     rows = bm.run_bench(trial_list, policy_list, out_dir / "rows.jsonl", workers=workers,
                         progress=lambda r: bar.update(1), pushnet=pushnet_path, world=world, realism=realism,
-                        adapt=adapt, backend=backend, address=address, optimize_iterations=optimize_iterations)
+                        adapt=adapt, backend=backend, address=address, optimize_iterations=optimize_iterations,
+                        replan=replan, track=track)
     bar.close()
     edge = f" (the overhang trials: {bm.EDGE_WORLD}, a table with edges)" if overhang_trials and world is None else ""
     text = (f"Settings: world {factory_name(world)}{edge}; {realism.describe()}; seed {seed}; "
-            f"adaptation {'on' if adapt else 'off'}{_optimiser_budget(optimize_iterations)}.\n\n" + bm.tables(rows))
+            f"adaptation {'on' if adapt else 'off'}{_optimiser_budget(optimize_iterations)}{_rule_words(rule)}.\n\n"
+            + bm.tables(rows))
     atomic_write(out_dir / "tables.md", lambda fh: fh.write(text), text=True, what="tables")
     if as_json:
         click.echo(json.dumps(rows))
     else:
         click.echo(text)
         click.echo(f"rows: {out_dir / 'rows.jsonl'}; tables: {out_dir / 'tables.md'}")
+
+
+def _execution_rule(replan: str, track: bool) -> dict:
+    """The Kayser policies' execution rule as resume settings: only what differs from Kayser's rule
+    (replan on a deviation, no tracking), so that folders from before these options resume."""
+    rule = {}
+    if replan != "deviation":
+        rule["replan"] = replan
+    if track:
+        rule["track"] = True
+    return rule
+
+
+def _rule_words(rule: dict) -> str:
+    """The settings line's words for a rule other than Kayser's."""
+    if not rule:
+        return ""
+    return f"; Kayser policies replan by {rule.get('replan', 'deviation')}{', tracking the plan' if rule.get('track') else ''}"
 
 
 def _optimiser_budget(optimize_iterations) -> str:
@@ -1074,6 +1099,7 @@ def _check_resume_settings(out_dir: Path, settings: dict) -> None:
         if not isinstance(old, dict):
             raise PokeplanError(f"{path} is not a settings object; give a fresh --out folder")
         diff = [f"{k} {old.get(k)!r} there, {v!r} now" for k, v in settings.items() if old.get(k) != v]
+        diff += [f"{k} {old[k]!r} there, none now" for k in sorted(set(old) - set(settings))]
         if diff:
             raise PokeplanError(f"{out_dir} holds rows made with other settings ({'; '.join(diff)[:240]}); "
                                 "give a fresh --out folder")
@@ -1082,7 +1108,7 @@ def _check_resume_settings(out_dir: Path, settings: dict) -> None:
 
 def _bench_pushnet_protocol(tasks, objects, policies, repeats, seed, models_dir, world, realism, pushnet_path,
                             out_dir, as_json, workers, adapt, backend="local", address=None,
-                            optimize_iterations=None):
+                            optimize_iterations=None, rule=None):
     """The protocol's runs, appended to OUT/protocol_rows.jsonl as they finish (a re-run resumes)."""
     from tqdm import tqdm
 
@@ -1101,7 +1127,8 @@ def _bench_pushnet_protocol(tasks, objects, policies, repeats, seed, models_dir,
     bm.check_rows_path(out_dir / "protocol_rows.jsonl")
     _check_resume_settings(out_dir, {"protocol": "pushnet", "seed": seed, "adapt": adapt, "world": factory_name(world),
                                      "realism": realism.describe(), "models_dir": None if models_dir is None else
-                                     str(Path(models_dir).resolve()), "optimize_iterations": optimize_iterations})
+                                     str(Path(models_dir).resolve()), "optimize_iterations": optimize_iterations,
+                                     **(rule or {})})
     rows_path = out_dir / "protocol_rows.jsonl"
     done = {}
     if rows_path.exists():
@@ -1125,12 +1152,14 @@ def _bench_pushnet_protocol(tasks, objects, policies, repeats, seed, models_dir,
             if todo:
                 rows += pp.run_protocol(todo, p, models_dir, world=world, realism=realism, pushnet=pushnet_path,
                                         progress=record, workers=workers, adapt=adapt, backend=backend,
-                                        address=address, optimize_iterations=optimize_iterations)
+                                        address=address, optimize_iterations=optimize_iterations,
+                                        replan=(rule or {}).get("replan", "deviation"),
+                                        track=(rule or {}).get("track", False))
     finally:
         fh.close()
         bar.close()
     settings = (f"world {factory_name(world)}; {realism.describe()}; seed {seed}; {repeats} repeats; "
-                f"adaptation {'on' if adapt else 'off'}{_optimiser_budget(optimize_iterations)}")
+                f"adaptation {'on' if adapt else 'off'}{_optimiser_budget(optimize_iterations)}{_rule_words(rule or {})}")
     text = pp.table(pp.summarise(rows), settings)
     atomic_write(out_dir / "protocol_tables.md", lambda fh: fh.write(text), text=True, what="tables")
     click.echo(json.dumps(rows) if as_json else text)

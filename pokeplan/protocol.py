@@ -173,7 +173,8 @@ def check_models_dir(policies, models_dir) -> None:
 
 def run_protocol(trials, policy: str = "kayser", models_dir=None, max_pushes: int = 25, world=None,
                  realism=None, pushnet=None, progress=None, workers: int = 1, adapt: bool = False,
-                 backend=None, address: str | None = None, optimize_iterations: int | None = None) -> list[dict]:
+                 backend=None, address: str | None = None, optimize_iterations: int | None = None,
+                 replan: str = "deviation", track: bool = False) -> list[dict]:
     """Run ``trials`` (from :func:`protocol_trials`) for one policy; returns rows in the trials' order
     (``progress`` sees them as they finish). ``backend`` ("local" or "ray", :mod:`pokeplan.backends`)
     and ``address`` say where the trials run.
@@ -186,11 +187,12 @@ def run_protocol(trials, policy: str = "kayser", models_dir=None, max_pushes: in
     plans into the region of :func:`pokeplan.bench._planner_tolerance` (tighter than the
     success region, and free in the dimension a task ignores), as the bench does.
     ``optimize_iterations``: the optimising Kayser policies' budget of extension attempts per
-    plan (reproducible on any machine; None: 2 s per plan).
+    plan (reproducible on any machine; None: 2 s per plan). ``replan``, ``track``: the Kayser
+    policies' execution rule (:func:`pokeplan.bench.check_rule`; default Kayser's).
     """
     from pathlib import Path
 
-    from .bench import POLICIES, check_optimize_iterations, policy_name
+    from .bench import POLICIES, check_optimize_iterations, check_rule, policy_name
 
     if policy not in POLICIES:
         policy = policy_name(policy)
@@ -201,13 +203,14 @@ def run_protocol(trials, policy: str = "kayser", models_dir=None, max_pushes: in
     if not isinstance(adapt, bool):
         raise InvalidArgumentType(f"adapt must be True or False, got {adapt!r:.20}")
     optimize_iterations = check_optimize_iterations(optimize_iterations)
+    replan, track = check_rule(replan, track)
     from .backends import backend as get_backend, portable_ref
 
     bk = get_backend(backend, address)  # a missing Ray fails here, before anything runs
     if bk.name != "local":
         world = portable_ref(world)
     jobs = [(t, policy, None if models_dir is None else str(Path(models_dir).resolve()), max_pushes, world, realism,
-             None if pushnet is None else str(pushnet), adapt, optimize_iterations) for t in trials]
+             None if pushnet is None else str(pushnet), adapt, optimize_iterations, replan, track) for t in trials]
     by_key = {}
     for row in bk.map_unordered(_run_one, jobs, workers):  # in the order they finish
         by_key[row["key"]] = row
@@ -223,14 +226,14 @@ def _run_one(job) -> dict:
     from .bench import TOLERANCES, _planner_tolerance, _success_tolerance, one_torch_thread, run_options, simulate_run
     from .errors import PokeplanError
 
-    t, policy, models_dir, max_pushes, world, realism, pushnet, adapt, optimize_iterations = job
+    t, policy, models_dir, max_pushes, world, realism, pushnet, adapt, optimize_iterations, replan, track = job
     one_torch_thread(policy)
     model = Path(models_dir) / f"{t.object}.safetensors" if policy.startswith("kayser") else "box_uniform"
     try:  # "box_uniform" is unused by GRP and Push-Net (they need no forward model)
         rec = simulate_run(t.goal, t.start, protocol_object(t.object, t.com), model, None, policy, t.task,
                            seed=t.repeat, success_tolerance=_success_tolerance(t.task, TOLERANCES["pushnet"]),
                            plan_tolerance=_planner_tolerance(t.task, TOLERANCES["pushnet"]),
-                           options=run_options(policy, max_pushes, adapt, optimize_iterations),
+                           options=run_options(policy, max_pushes, adapt, optimize_iterations, replan, track),
                            world=world, realism=realism,
                            pushnet=pushnet)
         row = {"success": rec.success, "reason": rec.reason, "pushes": rec.num_pushes, "replans": rec.num_replans}

@@ -179,3 +179,39 @@ def test_pokeplan_run_tracks_and_replans_by_prediction_by_default():
     default = steps()
     assert default == steps("--track", "--replan", "prediction")
     assert default != steps("--no-track", "--replan", "deviation")
+
+
+def test_pokeplan_bench_runs_the_kayser_policies_with_the_rule_it_is_given(tmp_path):
+    """--replan/--track reach the Kayser policy's runs (and not GRP's), are kept in the folder's
+    settings (another rule is refused on resume) and named in tables.md; without them the bench
+    keeps Kayser's rule and its settings as before."""
+    import json
+
+    from click.testing import CliRunner
+
+    from pokeplan.bench import make_trials, run_trial
+    from pokeplan.cli import main
+
+    base = ["bench", "--tasks", "both", "--objects", "box_corner:box_uniform", "--trials", "2", "--policies",
+            "kayser,grp", "--workers", "1", "--no-adapt"]
+    res = CliRunner().invoke(main, [*base, "--replan", "prediction", "--track", "--out", str(tmp_path / "a")])
+    assert res.exit_code == 0, res.output
+    rows = {(r["key"], r["policy"]): r for r in map(json.loads, (tmp_path / "a" / "rows.jsonl").read_text().splitlines())}
+    trials = make_trials(["both"], ["box_corner:box_uniform"], 2, seed=0)
+
+    def by_rule(policy, replan, track):
+        return [run_trial((t, policy, 25, None, None, None, False, None, replan, track)) for t in trials]
+
+    keep = ("success", "pushes", "replans", "final_pose")
+    tracked = by_rule("kayser", "prediction", True)
+    assert [{k: rows[(t.key, "kayser")][k] for k in keep} for t in trials] == [{k: r[k] for k in keep} for r in tracked]
+    assert [r["replans"] for r in tracked] != [r["replans"] for r in by_rule("kayser", "deviation", False)]
+    assert [rows[(t.key, "grp")]["final_pose"] for t in trials] == [r["final_pose"] for r in by_rule("grp", "deviation",
+                                                                                                          False)]
+    settings = json.loads((tmp_path / "a" / "settings.json").read_text())
+    assert settings["replan"] == "prediction" and settings["track"] is True
+    assert "Kayser policies replan by prediction, tracking the plan" in (tmp_path / "a" / "tables.md").read_text()
+    res = CliRunner().invoke(main, [*base, "--out", str(tmp_path / "a")])
+    assert res.exit_code == 2 and "holds rows made with other settings (replan 'prediction' there, none now" in res.stderr
+    res = CliRunner().invoke(main, [*base, "--trials", "1", "--policies", "grp", "--out", str(tmp_path / "b")])
+    assert res.exit_code == 0 and not {"replan", "track"} & set(json.loads((tmp_path / "b" / "settings.json").read_text()))
