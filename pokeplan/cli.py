@@ -1017,6 +1017,9 @@ def bench(tasks, objects, policies, pushnet_path, n_trials, scenes, scene_object
         raise PokeplanError("--optimize-iterations needs an optimising policy (kayser_opt or kayser_opt_all)")
     optimize_iterations = bm.check_optimize_iterations(optimize_iterations)
     rule = _execution_rule(replan, track)
+    if rule and not any(p.startswith("kayser") for p in policy_list):
+        raise PokeplanError("--replan and --track are the Kayser policies' execution rule: give one (kayser, "
+                            "kayser_opt, kayser_opt_all, kayser_pushnet)")
     if protocol == "pushnet":
         return _bench_pushnet_protocol(task_list, objects, policy_list, repeats, seed, models_dir, world, realism,
                                        pushnet_path, Path(out), as_json, workers, adapt, backend, address,
@@ -1087,7 +1090,8 @@ def _optimiser_budget(optimize_iterations) -> str:
 def _check_resume_settings(out_dir: Path, settings: dict) -> None:
     """Rows in ``out_dir`` are resumed only when they were made with these ``settings`` (written to
     OUT/settings.json): a rerun with another seed, noise, world or adaptation gives a one-line error
-    instead of mixing two experiments in one table. A folder from before this check is resumed."""
+    instead of mixing two experiments in one table (as does a setting there that this run does not
+    have, such as another execution rule). A folder from before this check is resumed."""
     from .files import atomic_write
 
     path = out_dir / "settings.json"

@@ -180,13 +180,13 @@ class CollisionChecker:
                 return o.name
         return None
 
-    def in_workspace(self, poses, com_margin: float | None = None) -> np.ndarray:
+    def in_workspace(self, poses, com_margin: float | None = None, margin: float | None = None) -> np.ndarray:
         """True where the whole footprint at poses (N, 3) lies inside the workspace, ``workspace_margin``
         inside its walls (with an ``open_edge``: inside it but for that side, and the centre of mass
-        ``com_margin`` inside it; the argument overrides the checker's com margin)."""
+        ``com_margin`` inside it). The arguments override the checker's com and workspace margins."""
         poses = np.atleast_2d(poses)
         pts = se2.transform_points(poses, self._vertices)  # (N, M, 2)
-        m = self.workspace_margin
+        m = self.workspace_margin if margin is None else margin
         if self.open_edge is None:
             return np.all(self.scene.contains(pts, m), axis=-1)
         x0, x1, y0, y1 = self.scene.workspace
@@ -214,7 +214,8 @@ class CollisionChecker:
         return not self._collides(self._place_object(pose))
 
     def pose_valid(self, pose) -> bool:
-        """True if the object at ``pose`` is inside the workspace and touches no obstacle."""
+        """True if the object at ``pose`` is inside the workspace (``workspace_margin`` inside its
+        walls) and touches no obstacle."""
         return bool(self.in_workspace(pose)[0]) and self.pose_free(pose)
 
     def poses_valid(self, poses, stop=None) -> np.ndarray | None:
@@ -277,6 +278,15 @@ class CollisionChecker:
         st = self.spec.stroke(pose, np.atleast_2d(control), self.pusher_radius, self.clearance)
         return self.push_path_valid(pose, next_pose, st.prepush[0], st.end[0])
 
+    def push_valid_from(self, pose, control, next_pose) -> bool:
+        """:meth:`push_valid`, but from a ``pose`` that is itself invalid (within a margin, against
+        a wall, partly past the workspace's edge: where an executed push left the object) only the
+        end pose and the pusher's path must be valid, as the planner judges a plan's first push."""
+        if self.pose_valid(pose):
+            return self.push_valid(pose, control, next_pose)
+        st = self.spec.stroke(pose, np.atleast_2d(control), self.pusher_radius, self.clearance)
+        return self.pose_valid(next_pose) and self.sweep_valid(st.prepush[0], st.end[0])
+
     def push_path_valid(self, pose, next_pose, prepush, end) -> bool:
         """:meth:`push_valid` for a stroke already computed (world pre-push and end points):
         the planner computes the strokes of all its candidates in one call."""
@@ -285,8 +295,7 @@ class CollisionChecker:
     def why_invalid(self, pose) -> str | None:
         """A sentence saying why the object cannot be at ``pose``, or None if it can."""
         if not self.in_workspace(pose)[0]:
-            if self.workspace_margin > 0 and self.open_edge is None and np.all(
-                    self.scene.contains(se2.transform_points(np.atleast_2d(pose), self._vertices)[0])):
+            if self.workspace_margin > 0 and self.in_workspace(pose, margin=0.0)[0]:
                 return f"it is within {self.workspace_margin * 1000:g} mm of the workspace's edge"
             return "it is (partly) outside the workspace"
         name = self.pose_obstacle(pose)

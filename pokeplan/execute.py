@@ -297,6 +297,12 @@ class Executor:
             return p
 
         unplannable: list[str] = []
+
+        def no_plan(p) -> str:
+            """Why a replan gave no pushes: its status, and what is wrong with the pose if anything."""
+            why = self.planner._checkers(target)[0].why_invalid(pose)
+            return f"no plan from the observed pose ({p.status}{'; ' + why if why else ''})"
+
         run_index = memory.next_run if memory is not None else 0
         if region.contains(pose[None])[0]:
             return finish("goal_reached")
@@ -315,7 +321,7 @@ class Executor:
                 if plan is None:
                     return finish("plan_failed", f"no plan from the observed pose: {unplannable[-1]}")
                 if plan.num_pushes == 0:
-                    return finish("plan_failed", f"no plan from the observed pose ({plan.status})")
+                    return finish("plan_failed", no_plan(plan))
                 if steps:
                     old = steps[-1]
                     steps[-1] = Step(old.push, old.planned_pose, old.observed_pose, True,
@@ -367,7 +373,7 @@ class Executor:
                 if plan is None:
                     return finish("plan_failed", f"no plan from the observed pose: {unplannable[-1]}")
                 if plan.num_pushes == 0:
-                    return finish("plan_failed", f"no plan from the observed pose ({plan.status})")
+                    return finish("plan_failed", no_plan(plan))
             else:
                 steps.append(Step(push, planned, pose, False, None, exec_time, 0.0))
                 i += 1
@@ -382,7 +388,7 @@ class Executor:
             return np.asarray(control, float)
         return tracking_control(self.planner.model, self.spec, pose, control, reference, self.planner.options.bounds,
                                 (opt.position_threshold, opt.orientation_threshold),
-                                self.planner._checkers(target)[1].push_valid, opt.tracking)
+                                self.planner._checkers(target)[1].push_valid_from, opt.tracking)
 
     def _predicted_rest(self, plan: Plan, k: int, pose, region, target) -> np.ndarray | None:
         """The poses (from ``pose`` on) that the plan's pushes ``k:`` reach by the planner's current
@@ -408,7 +414,7 @@ class Executor:
             return None
         checker = self.planner._checkers(target)[1]
         for a, c, b in zip(poses[:-1], executed, poses[1:]):
-            if not checker.push_valid(a, c, b):
+            if not checker.push_valid_from(a, c, b):  # the first may leave a margin, as a plan's first push
                 return None
         return poses
 

@@ -379,7 +379,8 @@ class Planner:
         # after a push the object may rest on a wall, reach past the workspace's edge with its centre
         # inside, or (an overhang goal) have its centre of mass nearer the open edge than the margin
         # but still on the table: the first push must fix that
-        inside = bool(exact.in_workspace(start, com_margin=0.0)[0]) or bool(self.scene.contains(start[None, :2])[0])
+        inside = bool(exact.in_workspace(start, com_margin=0.0)[0]) or (
+            not isinstance(goal, OverhangGoal) and bool(self.scene.contains(start[None, :2])[0]))
         if not (touching_allowed and inside):
             self.check_pose(start, "start", exact)
             # a start free of the real obstacles but within the margin: the first push must leave it

@@ -69,7 +69,7 @@ def tracking_control(model, spec, pose, control, target_pose, bounds, thresholds
     closest to ``target_pose`` (world poses (3,), m and rad).
 
     ``thresholds``: (m, rad), the units of the cost. ``push_valid(pose, control, next_pose) -> bool``:
-    the collision check of a push (:meth:`pokeplan.collision.CollisionChecker.push_valid`). Returns
+    the collision check of a push (:meth:`pokeplan.collision.CollisionChecker.push_valid_from`). Returns
     ``control`` itself when no collision-free candidate is predicted closer."""
     options = options or TrackingOptions()
     control = np.asarray(control, float).reshape(3)

@@ -73,7 +73,8 @@ def test_replans_only_when_disturbed(model):
 
 def test_an_object_pushed_off_the_workspace_ends_the_run_as_a_plan_failure(model):
     """A push that leaves the object where no plan can start (here: shoved past the workspace's
-    edge) ends the run with reason plan_failed and the planner's reason, not an exception."""
+    edge, its centre inside, where no push of a pusher inside the workspace brings it back) ends the
+    run with reason plan_failed and what is wrong with the pose, not an exception."""
     planner = Planner(model)
     with PushWorld(load_object("box_uniform")) as world:
         def shove(w, i):

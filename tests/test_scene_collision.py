@@ -103,6 +103,17 @@ def test_the_workspace_margin_keeps_the_footprint_inside_the_walls_but_not_past_
     assert not edge.pose_valid([0.485, 0.0, 0.0])  # the centre 1.5 cm inside: less than the com margin
     assert CollisionChecker(Scene(), spec, open_edge="+x", com_margin=0.02).pose_valid([0.0, -0.366, 0.0])
     assert not edge.pose_valid([0.0, -0.366, 0.0])
+    assert edge.why_invalid([0.0, -0.366, 0.0]) == "it is within 5 mm of the workspace's edge"
+    # a push from within the margin (where an executed push left the object) may leave it: only
+    # its end pose and the pusher's path count, as for a plan's first push
+    start = np.array([0.447, 0.0, 0.0])
+    away = np.array([0.15625, 0.45, 0.04])  # the middle of the -y face, pushed up and away from the wall
+    leave, stay = start + (-0.004, 0.03, 0.0), start + (0.0, 0.03, 0.0)  # the first 5 mm still within it
+    assert not kept.push_valid(start, away, leave) and kept.push_valid_from(start, away, leave)
+    assert not kept.push_valid_from(start, away, stay)  # it ends within the margin too
+    assert not kept.push_valid_from(start, [0.40625, 0.0, 0.04], leave)  # from the +x face: the pusher is outside
+    free = np.array([0.0, 0.0, 0.0])
+    assert kept.push_valid_from(free, away, free + (-0.02, 0.03, 0.0))
 
 
 def test_broad_phase_agrees_with_fcl(checker, rng):

@@ -215,3 +215,9 @@ def test_pokeplan_bench_runs_the_kayser_policies_with_the_rule_it_is_given(tmp_p
     assert res.exit_code == 2 and "holds rows made with other settings (replan 'prediction' there, none now" in res.stderr
     res = CliRunner().invoke(main, [*base, "--trials", "1", "--policies", "grp", "--out", str(tmp_path / "b")])
     assert res.exit_code == 0 and not {"replan", "track"} & set(json.loads((tmp_path / "b" / "settings.json").read_text()))
+    res = CliRunner().invoke(main, [*base, "--policies", "grp", "--track", "--out", str(tmp_path / "c")])
+    assert res.exit_code == 2 and "--replan and --track are the Kayser policies' execution rule" in res.stderr
+    assert not (tmp_path / "c").exists()
+    # a job of the tuple's older, shorter form runs Kayser's rule
+    old = run_trial((trials[0], "kayser", 25, None, None, None, False, None))
+    assert {k: old[k] for k in keep} == {k: r[k] for k in keep for r in by_rule("kayser", "deviation", False)[:1]}

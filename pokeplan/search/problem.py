@@ -107,7 +107,8 @@ class PlannerOptions:
     workspace_margin: plans keep the object's footprint this far (m) inside the
     workspace's walls, for the same reason (a kept plan drifting by a push's
     error would otherwise leave the workspace and end the run); start and goal
-    are checked against the workspace itself. shortcut:
+    are checked against the workspace itself, and a goal against a wall is
+    reached where its tolerance leaves room beyond the margin. shortcut:
     after the first solution, try greedy goal-directed branches from its nodes
     (earliest first) and keep any that needs fewer pushes, repeatedly, within as
     half the extension attempts the search took. scorer: an object with
