@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import multiprocessing as mp
+import os
 import sys
 import time
 from pathlib import Path
@@ -174,7 +175,10 @@ def main():
     jobs = [(o, args.model, m, chunk, args.scene, args.risk, args.optimize_iterations, realism)
             for o in objects for m in methods for chunk in chunks]
     t0 = time.perf_counter()
-    with mp.get_context("spawn").Pool(args.workers) as pool:
+    from pokeplan.backends import one_blas_thread_per_worker
+
+    with one_blas_thread_per_worker(), mp.get_context("spawn").Pool(args.workers) as pool:
+        blas_threads = os.environ.get("OPENBLAS_NUM_THREADS")  # what the workers were started with
         rows = [r for rs in pool.map(run_sequence, jobs, chunksize=1) for r in rs]
     summary = {}
     for o in (o if isinstance(o, str) else o.name for o in objects):
@@ -194,7 +198,8 @@ def main():
                   f"replans {s['replans_per_run']:5.2f}  plan {s['plan_time_per_call_s'] * 1000:6.1f} ms/call, first "
                   f"{s['first_plan_time_s'] * 1000:6.1f} ms",
                   flush=True)
-    save(args.out, {"summary": summary, "rows": rows, "seconds": time.perf_counter() - t0})
+    save(args.out, {"summary": summary, "rows": rows, "seconds": time.perf_counter() - t0,
+                    "worker_blas_threads": blas_threads})
 
 
 if __name__ == "__main__":

@@ -24,8 +24,10 @@ the one already initialised in this process).
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing as mp
 import multiprocessing.connection as mp_connection
+import os
 import pickle
 import queue as queue_mod
 import signal
@@ -36,10 +38,34 @@ from collections.abc import Callable, Iterable, Iterator
 from .errors import InvalidArgument, InvalidArgumentType, MissingDependency
 
 __all__ = ["BACKENDS", "Backend", "LocalBackend", "RayBackend", "Streams", "Lost", "END", "backend", "import_ray",
-           "portable_ref"]
+           "portable_ref", "one_blas_thread_per_worker"]
 
 BACKENDS = ("local", "ray")
 INSTALL_RAY = "pip install 'pokeplan[ray]'"
+
+
+BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")  # numpy's BLAS (torch's threads are its own)
+
+
+@contextlib.contextmanager
+def one_blas_thread_per_worker():
+    """Worker processes started inside this block get one BLAS thread each: the workers already fill
+    the cores, and each worker's BLAS threads (which spin while they wait for work) would slow the
+    others. With two workers on two cores, planning with physics adaptation took 1.3-1.6 times as
+    long per call without it (``experiments/results/blas_threads_2.json`` against ``blas_threads_1.json``),
+    with the same pushes.
+    A variable the user has set is kept; this process's own threads are not changed."""
+    saved = {k: os.environ.get(k) for k in BLAS_THREAD_VARIABLES}
+    for k in BLAS_THREAD_VARIABLES:
+        os.environ.setdefault(k, "1")
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 class Lost:
@@ -128,7 +154,8 @@ class LocalBackend(Backend):
         if workers <= 1 or len(jobs) <= 1:
             yield from map(fn, jobs)
             return
-        pool = mp.get_context("spawn").Pool(min(workers, len(jobs)))
+        with one_blas_thread_per_worker():
+            pool = mp.get_context("spawn").Pool(min(workers, len(jobs)))
         try:
             yield from pool.imap_unordered(fn, jobs)
             pool.close()
@@ -216,7 +243,8 @@ class _ProcessStreams(Streams):
         r, w = self._ctx.Pipe(duplex=False)
         pr = self._ctx.Process(target=_pipe_worker, args=(gen_fn, args, w), daemon=True)
         try:
-            pr.start()
+            with one_blas_thread_per_worker():
+                pr.start()
         finally:
             w.close()  # the worker holds the only write end: its death closes the pipe
         self._conns[r] = key
