@@ -117,6 +117,12 @@ def main():
         entry["first_plan_time_ratio"] = first[1] / first[0]
         entry["plan_time_per_run_ratio"] = per_run[1] / per_run[0]
         entry["plan_time_per_call_ratio"] = per_call[1] / per_call[0]
+        # robust to a few calls that run into the time limit: the median run's mean per call, and the
+        # share of the method's planning time its three slowest runs took
+        med = [np.median([x[s]["plan_time_per_call_s"] for s in seeds]) for x in (base, meth)]
+        entry["plan_time_per_call_median_ratio"] = med[1] / med[0]
+        totals = np.sort([meth[s]["plan_time_per_call_s"] * meth[s]["plan_calls"] for s in seeds])[::-1]
+        entry["plan_time_share_of_slowest_3_runs"] = float(totals[:3].sum() / max(totals.sum(), 1e-12))
         # the replans alone: the per-call mean also depends on how many short replans a method makes
         replan_calls = [replan_call_time([x[s] for s in seeds]) for x in (base, meth)]
         entry["replan_call_time_ratio"] = replan_calls[1] / replan_calls[0]
