@@ -13,7 +13,9 @@ For every simulated object but ``--own``, with ``--method`` against ``--baseline
   runs the same seeded goals, so trial i of two objects is the same query);
 - the first plan's time (the same query for every method), the mean time per plan call (target: at
   most 1.3 times the baseline's), the mean time of the calls after a run's first (its replans) and
-  the planning time per run, as ratios to the baseline's; and the time per push spent outside
+  the planning time per run, as ratios to the baseline's; the median run's mean time per call as a
+  ratio too, and the share of the planning time that the three slowest runs took (baseline, method),
+  which tell a few calls at the time limit from a slower planner; and the time per push spent outside
   planning and the world (adapting, tracking), for the baseline and the method.
 
 ``--from-index K`` (a ``bench_adapt.py --sequence`` result) keeps only the runs at place K or later in
@@ -121,8 +123,11 @@ def main():
         # share of the method's planning time its three slowest runs took
         med = [np.median([x[s]["plan_time_per_call_s"] for s in seeds]) for x in (base, meth)]
         entry["plan_time_per_call_median_ratio"] = med[1] / med[0]
-        totals = np.sort([meth[s]["plan_time_per_call_s"] * meth[s]["plan_calls"] for s in seeds])[::-1]
-        entry["plan_time_share_of_slowest_3_runs"] = float(totals[:3].sum() / max(totals.sum(), 1e-12))
+        shares = []
+        for x in (base, meth):
+            totals = np.sort([x[s]["plan_time_per_call_s"] * x[s]["plan_calls"] for s in seeds])[::-1]
+            shares.append(float(totals[:3].sum() / max(totals.sum(), 1e-12)))
+        entry["plan_time_share_of_slowest_3_runs"] = shares
         # the replans alone: the per-call mean also depends on how many short replans a method makes
         replan_calls = [replan_call_time([x[s] for s in seeds]) for x in (base, meth)]
         entry["replan_call_time_ratio"] = replan_calls[1] / replan_calls[0]

@@ -44,7 +44,7 @@ BACKENDS = ("local", "ray")
 INSTALL_RAY = "pip install 'pokeplan[ray]'"
 
 
-BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")  # numpy's BLAS (torch's threads are its own)
+BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS",)  # numpy's BLAS here; MKL's variable would also set torch's
 
 
 @contextlib.contextmanager
@@ -54,10 +54,12 @@ def one_blas_thread_per_worker():
     others. With two workers on two cores, planning with physics adaptation took 1.3-1.6 times as
     long per call without it (``experiments/results/blas_threads_2.json`` against ``blas_threads_1.json``),
     with the same pushes.
-    A variable the user has set is kept; this process's own threads are not changed."""
+    A variable the user has set is kept (``OPENBLAS_NUM_THREADS``, or ``OMP_NUM_THREADS``, which
+    OpenBLAS reads after it); this process's own threads are not changed."""
     saved = {k: os.environ.get(k) for k in BLAS_THREAD_VARIABLES}
-    for k in BLAS_THREAD_VARIABLES:
-        os.environ.setdefault(k, "1")
+    if "OMP_NUM_THREADS" not in os.environ:
+        for k in BLAS_THREAD_VARIABLES:
+            os.environ.setdefault(k, "1")
     try:
         yield
     finally:

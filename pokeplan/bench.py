@@ -414,7 +414,8 @@ def run_options(policy: str, max_pushes: int, adapt: bool, optimize_iterations: 
 def run_trial(args) -> dict:
     """Run one (trial, policy) pair; returns a JSON-able row."""
     trial, policy, max_pushes, pushnet, world, realism, adapt, optimize_iterations, *rule = args
-    replan, track = (*rule, "deviation", False)[:2]  # an 8-tuple (before the rule) runs Kayser's rule
+    replan, track = (*rule, "deviation", False)[:2] if rule else ("deviation", False)  # an 8-tuple: Kayser's rule
+    replan, track = check_rule(replan, track)
     one_torch_thread(policy)
     obj, _, model = trial.object.partition(":")
     model = model or obj

@@ -300,7 +300,12 @@ class Executor:
 
         def no_plan(p) -> str:
             """Why a replan gave no pushes: its status, and what is wrong with the pose if anything."""
-            why = self.planner._checkers(target)[0].why_invalid(pose)
+            exact, planning = self.planner._checkers(target)
+            why = exact.why_invalid(pose)
+            if not why and not planning.pose_valid(pose):
+                o = self.planner.options
+                why = (f"it is within the planner's margins ({o.obstacle_margin * 1000:g} mm of an obstacle, "
+                       f"{o.workspace_margin * 1000:g} mm of the workspace's edge)")
             return f"no plan from the observed pose ({p.status}{'; ' + why if why else ''})"
 
         run_index = memory.next_run if memory is not None else 0

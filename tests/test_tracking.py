@@ -204,8 +204,9 @@ def test_pokeplan_bench_runs_the_kayser_policies_with_the_rule_it_is_given(tmp_p
 
     keep = ("success", "pushes", "replans", "final_pose")
     tracked = by_rule("kayser", "prediction", True)
+    kayser = by_rule("kayser", "deviation", False)
     assert [{k: rows[(t.key, "kayser")][k] for k in keep} for t in trials] == [{k: r[k] for k in keep} for r in tracked]
-    assert [r["replans"] for r in tracked] != [r["replans"] for r in by_rule("kayser", "deviation", False)]
+    assert [r["replans"] for r in tracked] != [r["replans"] for r in kayser]
     assert [rows[(t.key, "grp")]["final_pose"] for t in trials] == [r["final_pose"] for r in by_rule("grp", "deviation",
                                                                                                           False)]
     settings = json.loads((tmp_path / "a" / "settings.json").read_text())
@@ -220,4 +221,22 @@ def test_pokeplan_bench_runs_the_kayser_policies_with_the_rule_it_is_given(tmp_p
     assert not (tmp_path / "c").exists()
     # a job of the tuple's older, shorter form runs Kayser's rule
     old = run_trial((trials[0], "kayser", 25, None, None, None, False, None))
-    assert {k: old[k] for k in keep} == {k: r[k] for k in keep for r in by_rule("kayser", "deviation", False)[:1]}
+    assert {k: old[k] for k in keep} == {k: kayser[0][k] for k in keep}
+
+
+def test_from_within_the_workspace_margin_a_tracked_plan_is_judged_as_the_planner_judged_it(model):
+    """After a push that ends within 5 mm of a wall, the prediction rule and the tracker judge the push
+    that leaves the margin as the planner judged the plan's first push (its end and the pusher's path;
+    CollisionChecker.push_valid_from), instead of rejecting every push whose first millimetres are
+    still within it (which replanned after every such push)."""
+    from pokeplan.planner import GoalRegion
+
+    start, goal = np.array([0.0, -0.369, 0.0]), np.array([0.0, -0.2, 0.0])  # the -y face 1 mm from the wall
+    planner = Planner(model, max_iterations=3000)
+    plan = planner.plan(start, goal, time_limit=60, seed=0)
+    checker = planner.checker
+    assert plan.status == "exact" and not checker.pose_valid(start)
+    assert not checker.push_valid(start, plan.controls[0], plan.poses[1])  # its first steps are within the margin
+    ex = Executor(planner, lambda: start, lambda push: None, ExecutionOptions(replan="prediction", track=True))
+    rest = ex._predicted_rest(plan, 0, start, GoalRegion(tuple(goal), *ex.goal_tolerances), goal)
+    assert rest is not None and checker.poses_valid(rest[1:]).all()
