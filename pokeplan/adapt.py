@@ -32,13 +32,18 @@ to a file):
   trained in simulation with the centre moved over a range): the posterior mean of the centre
   given the window's pushes (uniform prior over the trained range, the model's own noise model,
   :meth:`pokeplan.conditioned.ConditionedModel.push_noise`), and the same network at that centre. Planning costs what it cost.
-- ``auto`` (the default): ``latent`` for a conditioned model; for the others ``physics`` and
-  ``last_layer`` side by side, and after each push the model
-  (the start model, ``physics`` or ``last_layer``) whose one-step-ahead
+- ``auto`` (the default): ``latent`` for a conditioned model; for the others ``physics``
+  beside the start model, and after each push the one of the two whose one-step-ahead
   predictions of the run's pushes were best so far. Each push is predicted
   before it is learned from, so this choice is made out of sample: an
   adaptation that does not help (a footprint the few physics parameters cannot
-  explain) is not used.
+  explain) is not used. ``last_layer`` used to be a third candidate; after two
+  pushes with large errors it shifted every predicted rotation (its linear kernel of
+  ReLU activations correlates nearly all pushes), won the one-step comparison by a
+  hair, and the planner then found no plan in its time limit
+  (``experiments/results/adapt_slow_replans.json``); without it the runs of wrong
+  centres of mass need fewer pushes and replans (``bench_track_physics.json``,
+  ``bench_auto_physics.json``). It stays available by name.
 
 Displacements are in the object frame before the push (m, rad), as the models
 predict them. :meth:`OnlineAdapter.replay` learns from pushes of earlier runs
@@ -104,9 +109,8 @@ class OnlineAdapter:
     Args:
         model: the model the run starts with (any kind); it is never modified.
         options: :class:`AdaptOptions`. With method ``auto`` the adapter runs the
-            ``physics`` and (for models with networks) ``last_layer`` adaptations side
-            by side and after each push returns the model, among the start model and
-            the two adapted ones, whose one-step-ahead predictions of this run's pushes
+            ``physics`` adaptation beside the start model and after each push returns
+            the one of the two whose one-step-ahead predictions of this run's pushes
             were best so far (each push is predicted before it is learned from, so the
             comparison is out of sample). A correction that does not help is not used.
     """
@@ -140,7 +144,7 @@ class OnlineAdapter:
         if method == "auto":
             from dataclasses import replace
 
-            names = ["physics", "last_layer"] if _networks(model) else ["physics"]
+            names = ["physics"]  # not last_layer: see the module docstring
             self._candidates = {n: OnlineAdapter(model, replace(self.options, method=n)) for n in names}
             self._scores = {"none": 0.0, **{n: 0.0 for n in names}}
             self.chosen = "none"

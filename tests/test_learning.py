@@ -254,7 +254,8 @@ def test_a_run_with_adaptation_gives_the_planner_its_model_back():
     model = load_model("box_uniform")
     rec = simulate_run((0.15, 0.05, 0.6), (0, 0, 0), "box_corner", model, None, "kayser", "both", seed=0,
                        options=ExecutionOptions(adapt=True), success_tolerance=(0.05, math.radians(10)))
-    assert rec.success and rec.adaptation["method"] == "auto" and rec.adaptation["chosen"] in ("none", "physics", "last_layer")
+    assert rec.success and rec.adaptation["method"] == "auto" and rec.adaptation["chosen"] in ("none", "physics")
+    assert set(rec.adaptation["one_step_errors"]) == {"none", "physics"}  # last_layer is no candidate of auto
     assert rec.adaptation["updates"] == rec.num_pushes
     assert rec.to_dict()["adaptation"]["updates"] == rec.num_pushes
 
