@@ -414,8 +414,7 @@ def run_options(policy: str, max_pushes: int, adapt: bool, optimize_iterations: 
 def run_trial(args) -> dict:
     """Run one (trial, policy) pair; returns a JSON-able row."""
     trial, policy, max_pushes, pushnet, world, realism, adapt, optimize_iterations, *rule = args
-    replan, track = (*rule, "deviation", False)[:2] if rule else ("deviation", False)  # an 8-tuple: Kayser's rule
-    replan, track = check_rule(replan, track)
+    replan, track = check_rule(*(rule or ("deviation", False)))  # an 8-tuple (older callers): Kayser's rule
     one_torch_thread(policy)
     obj, _, model = trial.object.partition(":")
     model = model or obj

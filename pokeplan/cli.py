@@ -1023,7 +1023,7 @@ def bench(tasks, objects, policies, pushnet_path, n_trials, scenes, scene_object
     if protocol == "pushnet":
         return _bench_pushnet_protocol(task_list, objects, policy_list, repeats, seed, models_dir, world, realism,
                                        pushnet_path, Path(out), as_json, workers, adapt, backend, address,
-                                       optimize_iterations, rule)
+                                       optimize_iterations, replan, track)
     tols = ("pushnet", "tight") if tight else ("pushnet",)
     trial_list = bm.make_trials(task_list, obj_list, n_trials, seed, tols, scene_list,
                                 [o for o in scene_objects.split(",") if o], overhang=overhang_trials)
@@ -1112,7 +1112,7 @@ def _check_resume_settings(out_dir: Path, settings: dict) -> None:
 
 def _bench_pushnet_protocol(tasks, objects, policies, repeats, seed, models_dir, world, realism, pushnet_path,
                             out_dir, as_json, workers, adapt, backend="local", address=None,
-                            optimize_iterations=None, rule=None):
+                            optimize_iterations=None, replan="deviation", track=False):
     """The protocol's runs, appended to OUT/protocol_rows.jsonl as they finish (a re-run resumes)."""
     from tqdm import tqdm
 
@@ -1123,6 +1123,7 @@ def _bench_pushnet_protocol(tasks, objects, policies, repeats, seed, models_dir,
 
     trials = pp.protocol_trials(objects.split(",") if objects else None, tasks, repeats, seed)
     bm.check_run_args(policies, workers, pushnet=pushnet_path)
+    rule = _execution_rule(replan, track)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -1132,7 +1133,7 @@ def _bench_pushnet_protocol(tasks, objects, policies, repeats, seed, models_dir,
     _check_resume_settings(out_dir, {"protocol": "pushnet", "seed": seed, "adapt": adapt, "world": factory_name(world),
                                      "realism": realism.describe(), "models_dir": None if models_dir is None else
                                      str(Path(models_dir).resolve()), "optimize_iterations": optimize_iterations,
-                                     **(rule or {})})
+                                     **rule})
     rows_path = out_dir / "protocol_rows.jsonl"
     done = {}
     if rows_path.exists():
@@ -1157,13 +1158,12 @@ def _bench_pushnet_protocol(tasks, objects, policies, repeats, seed, models_dir,
                 rows += pp.run_protocol(todo, p, models_dir, world=world, realism=realism, pushnet=pushnet_path,
                                         progress=record, workers=workers, adapt=adapt, backend=backend,
                                         address=address, optimize_iterations=optimize_iterations,
-                                        replan=(rule or {}).get("replan", "deviation"),
-                                        track=(rule or {}).get("track", False))
+                                        replan=replan, track=track)
     finally:
         fh.close()
         bar.close()
     settings = (f"world {factory_name(world)}; {realism.describe()}; seed {seed}; {repeats} repeats; "
-                f"adaptation {'on' if adapt else 'off'}{_optimiser_budget(optimize_iterations)}{_rule_words(rule or {})}")
+                f"adaptation {'on' if adapt else 'off'}{_optimiser_budget(optimize_iterations)}{_rule_words(rule)}")
     text = pp.table(pp.summarise(rows), settings)
     atomic_write(out_dir / "protocol_tables.md", lambda fh: fh.write(text), text=True, what="tables")
     click.echo(json.dumps(rows) if as_json else text)

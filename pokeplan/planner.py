@@ -434,11 +434,8 @@ class Planner:
             pose = np.array([state.getX(), state.getY(), state.getYaw()])
             u = np.array([min(control[0], np.nextafter(1.0, 0.0)), control[1], control[2]])
             nxt = problem.successors(pose, u[None])[0]
-            if tuple(pose) == start:  # leaving the margin: the pusher's path and the end pose must be free
-                st = problem.stroke(pose, u[None])
-                ok = checker.pose_valid(nxt) and problem.push_free(pose, nxt, st.prepush[0], st.end[0], True)
-            else:
-                ok = checker.push_valid(pose, u, nxt)
+            # leaving a margin from the start: only the end pose and the pusher's path must be free
+            ok = checker.push_valid_from(pose, u, nxt) if tuple(pose) == start else checker.push_valid(pose, u, nxt)
             if not ok:
                 nxt[0] = math.nan  # the validity checker rejects it
             _set_pose(result, nxt)
