@@ -1,7 +1,7 @@
 """Produce the shipped default models: explore, search, fit, evaluate, write models/README.md.
 
 Usage (from the repository root; about 15 minutes on 2 cores with the defaults):
-    python experiments/train_default_models.py [--objects box_uniform,box_biased] [--samples 3000]
+    python experiments/train_default_models.py [--objects box_uniform,box_biased,OBJECT.toml] [--samples 3000]
         [--search 20] [--seed 0] [--data-dir data] [--models-dir models]
 
 For each object: ``pokeplan explore`` (3000 samples, 2 workers, seed 0) into
@@ -67,8 +67,8 @@ def main():
     models_dir = Path(args.models_dir)
     models_dir.mkdir(parents=True, exist_ok=True)
     for name in args.objects.split(","):
-        spec = load_object(name)
-        data = Path(args.data_dir) / f"{name}.sqlite"
+        spec = load_object(name)  # a built-in name or a TOML path; the files are named after the object
+        data = Path(args.data_dir) / f"{spec.name}.sqlite"
         have = 0
         if data.exists():
             with Dataset.open(data) as ds:
@@ -93,7 +93,7 @@ def main():
         ship.model.meta["dataset"] = str(data)
         ship.model.meta["made_by"] = (f"python experiments/train_default_models.py --objects {name} "
                                       f"--samples {args.samples} --search {args.search} --seed {args.seed}")
-        ship.model.save(models_dir / f"{name}.safetensors")
+        ship.model.save(models_dir / f"{spec.name}.safetensors")
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     text = "\n".join([
         "# Shipped forward models",
