@@ -37,7 +37,10 @@ to a file):
   predictions of the run's pushes were best so far. Each push is predicted
   before it is learned from, so this choice is made out of sample: an
   adaptation that does not help (a footprint the few physics parameters cannot
-  explain) is not used. ``last_layer`` used to be a third candidate; after two
+  explain) is not used. After the first push the two tie (both predicted it
+  with the start model), and ``physics`` is used: choosing the start model there
+  lost a push's worth of what the correction learns on off-centre boxes
+  (``experiments/results/bench_auto_tie_before.json`` against ``bench_auto_tie_after.json``). ``last_layer`` used to be a third candidate; after two
   pushes with large errors it shifted every predicted rotation (its linear kernel of
   ReLU activations correlates nearly all pushes), won the one-step comparison by a
   hair, and the planner then found no plan in its time limit
@@ -112,7 +115,8 @@ class OnlineAdapter:
             ``physics`` adaptation beside the start model and after each push returns
             the one of the two whose one-step-ahead predictions of this run's pushes
             were best so far (each push is predicted before it is learned from, so the
-            comparison is out of sample). A correction that does not help is not used.
+            comparison is out of sample; on a tie, the correction). A correction that
+            does not help is not used.
     """
 
     def __init__(self, model, options: AdaptOptions | None = None):
@@ -206,7 +210,8 @@ class OnlineAdapter:
 
     def _select(self, f, y):
         """Score every candidate's prediction of this push (before learning from it), update them,
-        and return the model with the lowest sum of one-step-ahead SE(2) errors."""
+        and return the model with the lowest sum of one-step-ahead SE(2) errors (on a tie, as after
+        the first push, the correction's)."""
         eta = self.initial.eta
         models = {"none": self.initial, **{n: a.model for n, a in self._candidates.items()}}
         for name, m in models.items():
@@ -214,7 +219,7 @@ class OnlineAdapter:
             self._scores[name] += math.hypot(e[0], e[1]) + eta * abs(float(se2.wrap_angle(e[2])))
         for a in self._candidates.values():
             a.update(f, y)
-        best = min(self._scores, key=lambda n: (self._scores[n], n != "none"))
+        best = min(self._scores, key=lambda n: (self._scores[n], n == "none"))
         self.chosen = best
         self.model = self.initial if best == "none" else self._candidates[best].model
         self.last_info = {"chosen": best, "one_step_errors": {k: round(float(v), 6) for k, v in self._scores.items()},

@@ -247,6 +247,24 @@ def test_adaptation_options_are_checked():
         AdaptOptions(window=0)
 
 
+def test_auto_uses_the_physics_correction_until_it_predicts_worse():
+    """After the first push neither candidate has predicted a push it could have learned anything
+    for (their scores tie), so auto uses the physics correction the pushes call for; once the start
+    model predicts the run's pushes better out of sample, auto goes back to it."""
+    model = load_model("box_uniform")
+    spec = load_object("box_uniform")
+    adapter = OnlineAdapter(model)
+    f = spec.features(np.array([[0.3, 0.2, 0.05], [0.5, -0.2, 0.04], [0.1, 0.1, 0.06], [0.7, 0.0, 0.05]]))
+    y0 = model.predict(f[:1])[0] + (0.0, 0.0, 0.3)  # turned far more than the model says
+    adapted = adapter.update(f[0], y0)
+    assert adapter.chosen == "physics" and adapted is not model
+    assert adapter._scores["none"] == adapter._scores["physics"]
+    assert not np.allclose(adapted.predict(f[1:2]), model.predict(f[1:2]))
+    for k in (1, 2, 3):  # pushes as the start model predicts them: it is right after all
+        adapted = adapter.update(f[k], model.predict(f[k:k + 1])[0])
+    assert adapter.chosen == "none" and adapted is model
+
+
 def test_a_run_with_adaptation_gives_the_planner_its_model_back():
     from pokeplan.bench import simulate_run
     from pokeplan.execute import ExecutionOptions
