@@ -17,7 +17,9 @@ machine load falls on both. Reported per object and method, over all calls, the 
 and the later calls: the mean planning time of each (``Plan.planning_time_s``, what bench_adapt.py
 reports; ``*_wall``: the plan() call's wall time, with the search problem's setup), their ratio (the issue's target: at most 1.3) with a 95 %
 bootstrap interval (runs resampled, 2000 times, seed 0), the median of the per-call ratios, and how
-many calls of each ran into the time limit (status not "exact").
+many calls of each found no exact solution in the time limit (status "approximate" or "failed"); the
+runs' seeds, pushes and replans are kept, to compare with the bench result. The two plans of a call
+are timed in alternating order. A call that raised (an unplannable pose) is not replanned.
 """
 
 from __future__ import annotations
@@ -55,8 +57,10 @@ def rerun_and_time(job):
     plan = P.Planner.plan
 
     def recording_plan(self, start, goal, **kw):
-        calls.append((self, self.model, np.array(start, float), goal, dict(kw)))
-        return plan(self, start, goal, **kw)
+        model = self.model
+        p = plan(self, start, goal, **kw)  # a call that raises (an unplannable pose) is not recorded
+        calls.append((self, model, np.array(start, float), goal, dict(kw)))
+        return p
 
     P.Planner.plan = recording_plan
     try:
@@ -65,21 +69,25 @@ def rerun_and_time(job):
         P.Planner.plan = plan
     base = load_model(base_name)
     out, run, copies = [], -1, {}
-    for planner, model, start, goal, kw in calls:
-        if planner not in copies:  # a new run: fresh planners with empty caches, as in a run of their own
+    for k, (planner, model, start, goal, kw) in enumerate(calls):
+        first = planner not in copies
+        if first:  # a new run: fresh planners with empty caches, as in a run of their own
             run += 1
             copies[planner] = tuple(_fresh_copy(planner) for _ in range(2))
         adapted_planner, base_planner = copies[planner]
-        first = not any(c["run"] == run for c in out)
-        t_adapted, wall_adapted, s_adapted = _timed(adapted_planner, model, start, goal, kw)
-        t_base, wall_base, s_base = _timed(base_planner, base, start, goal, kw)
+        if k % 2:  # alternate which goes first
+            t_base, wall_base, s_base = _timed(base_planner, base, start, goal, kw)
+            t_adapted, wall_adapted, s_adapted = _timed(adapted_planner, model, start, goal, kw)
+        else:
+            t_adapted, wall_adapted, s_adapted = _timed(adapted_planner, model, start, goal, kw)
+            t_base, wall_base, s_base = _timed(base_planner, base, start, goal, kw)
         out.append({"run": run, "seed": rows[run]["seed"], "first": first, "adapted_s": t_adapted,
                     "base_s": t_base, "adapted_wall_s": wall_adapted, "base_wall_s": wall_base,
                     "adapted_status": s_adapted, "base_status": s_base})
     if run + 1 != len(rows):
         raise RuntimeError(f"recorded {run + 1} runs' calls for {len(rows)} runs")
     return {"object": rows[0]["object"], "method": rows[0]["method"], "calls": out,
-            "pushes": [r["pushes"] for r in rows], "replans": [r["replans"] for r in rows]}
+            "runs": [{k: r[k] for k in ("seed", "success", "pushes", "replans", "plan_calls")} for r in rows]}
 
 
 def _fresh_copy(planner):
@@ -107,6 +115,7 @@ def summarise(calls, rng, wall: bool = False) -> dict:
             "ratio": round(float(a.sum() / b.sum()), 3),
             "ratio_95": [round(float(v), 3) for v in np.quantile(boot, [0.025, 0.975])],
             "median_call_ratio": round(float(np.median(a / b)), 3),
+            # plans that found no exact solution before the time limit (approximate or failed)
             "adapted_not_exact": int(sum(c["adapted_status"] != "exact" for c in calls)),
             "base_not_exact": int(sum(c["base_status"] != "exact" for c in calls))}
 
@@ -150,9 +159,9 @@ def main():
             ps = [p for p in parts if p["object"] == o and p["method"] == m]
             calls = [c for p in ps for c in p["calls"]]
             rng = np.random.default_rng(0)
-            r = {"runs": sum(len(p["pushes"]) for p in ps),
-                 "pushes_per_run": round(float(np.mean([x for p in ps for x in p["pushes"]])), 2),
-                 "replans_per_run": round(float(np.mean([x for p in ps for x in p["replans"]])), 2)}
+            runs = [x for p in ps for x in p["runs"]]
+            r = {"runs": len(runs), "pushes_per_run": round(float(np.mean([x["pushes"] for x in runs])), 2),
+                 "replans_per_run": round(float(np.mean([x["replans"] for x in runs])), 2), "rows": runs}
             for part, sel in (("all", calls), ("first", [c for c in calls if c["first"]]),
                               ("later", [c for c in calls if not c["first"]])):
                 r[part] = summarise(sel, rng)

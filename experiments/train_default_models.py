@@ -4,8 +4,9 @@ Usage (from the repository root; about 15 minutes on 2 cores with the defaults):
     python experiments/train_default_models.py [--objects box_uniform,box_biased,OBJECT.toml] [--samples 3000]
         [--search 20] [--seed 0] [--data-dir data] [--models-dir models]
 
-For each object: ``pokeplan explore`` (3000 samples, 2 workers, seed 0) into
-data/OBJECT.sqlite (reused if it already holds enough samples), a hyperopt
+For each object (a built-in name or a TOML file; the files are named after the object's name):
+``pokeplan explore`` (3000 samples, 2 workers, seed 0) into data/OBJECT.sqlite (reused if it
+already holds enough samples of that very object), a hyperopt
 search over the validation split, and a fit of the paper's 1 x 100 network
 for comparison. The model that ships (models/OBJECT.safetensors) is the
 search's best; the README table reports both on the same held-out test split.
@@ -73,6 +74,9 @@ def main():
         if data.exists():
             with Dataset.open(data) as ds:
                 have = len(ds)
+                if ds.spec.fingerprint() != spec.fingerprint():  # another object of the same name
+                    raise SystemExit(f"error: {data} holds pushes of another {spec.name!r} than {name}; "
+                                     "give another --data-dir")
         if have < args.samples:
             print(f"[{name}] exploring {args.samples - have} samples into {data}", flush=True)
             explore(spec, args.samples, data, seed=args.seed, workers=2)  # samples: the total to reach

@@ -39,8 +39,8 @@ to a file):
   adaptation that does not help (a footprint the few physics parameters cannot
   explain) is not used. After the first push the two tie (both predicted it
   with the start model), and ``physics`` is used: choosing the start model there
-  lost a push's worth of what the correction learns on off-centre boxes
-  (``experiments/results/bench_auto_tie_before.json`` against ``bench_auto_tie_after.json``). ``last_layer`` used to be a third candidate; after two
+  cost up to a third of a push per run on off-centre boxes (box_corner, box_fresh0;
+  ``experiments/results/bench_auto_tie_before.json`` against ``bench_auto_tie_after.json``). ``last_layer`` used to be a third candidate; after two
   pushes with large errors it shifted every predicted rotation (its linear kernel of
   ReLU activations correlates nearly all pushes), won the one-step comparison by a
   hair, and the planner then found no plan in its time limit

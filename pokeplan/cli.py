@@ -937,7 +937,11 @@ def memory_cmd(path, model_name, as_json):
     if "chosen" in a:
         chosen = {"none": "the start model (no correction)", "physics": "the physics correction",
                   "last_layer": "the last-layer correction"}.get(a["chosen"], a["chosen"])
-        click.echo(f"  a run would plan with {chosen}: it predicted these pushes best, each before learning from it")
+        errors = a.get("one_step_errors") or {}
+        why = ("no push has told the two apart yet (a tie goes to the correction)"
+               if len(set(errors.values())) == 1 and len(errors) > 1
+               else "it predicted these pushes best, each before learning from it")
+        click.echo(f"  a run would plan with {chosen}: {why}")
 
 
 def _open_memory(path, object_name, model_name, adapt, policy, inputs):

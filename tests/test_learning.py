@@ -257,10 +257,13 @@ def test_auto_uses_the_physics_correction_until_it_predicts_worse():
     f = spec.features(np.array([[0.3, 0.2, 0.05], [0.5, -0.2, 0.04], [0.1, 0.1, 0.06], [0.7, 0.0, 0.05]]))
     y0 = model.predict(f[:1])[0] + (0.0, 0.0, 0.3)  # turned far more than the model says
     adapted = adapter.update(f[0], y0)
-    assert adapter.chosen == "physics" and adapted is not model
-    assert adapter._scores["none"] == adapter._scores["physics"]
+    errors = adapter.last_info["one_step_errors"]
+    assert adapter.chosen == "physics" and adapted is not model and errors["none"] == errors["physics"]
     assert not np.allclose(adapted.predict(f[1:2]), model.predict(f[1:2]))
-    for k in (1, 2, 3):  # pushes as the start model predicts them: it is right after all
+    # a push as the start model predicts it: the start model was right after all, and stays chosen
+    adapted = adapter.update(f[1], model.predict(f[1:2])[0])
+    assert adapter.chosen == "none" and adapted is model
+    for k in (2, 3):
         adapted = adapter.update(f[k], model.predict(f[k:k + 1])[0])
     assert adapter.chosen == "none" and adapted is model
 

@@ -212,3 +212,18 @@ def test_run_memory_keeps_a_failed_runs_pushes_and_claims_an_unlabelled_file(tmp
     res = _run("run", "--goal", "0.3,0.1,90deg", "--memory", same, "--plot", same)
     assert res.exit_code == 2 and "--memory" in res.output and not same.exists()
     assert len(ObjectMemory.load(path, load_object("box_uniform"))) == 1
+
+
+def test_memory_command_says_when_no_push_has_told_the_candidates_apart(tmp_path):
+    """One push: auto's two candidates predicted it with the same model, so the command says the
+    tie went to the correction; a second push the start model predicts exactly decides for it."""
+    spec, model = load_object("box_uniform"), load_model("box_uniform")
+    f = spec.features(np.array([[0.3, 0.2, 0.05], [0.5, -0.2, 0.04]]))
+    memory = ObjectMemory(spec, "box")
+    memory.add(f[0], model.predict(f[:1])[0] + (0.0, 0.0, 0.3), 0)
+    one = memory.save(tmp_path / "one.json")
+    res = _run("memory", one)
+    assert res.exit_code == 0 and "the physics correction: no push has told the two apart" in res.output, res.output
+    memory.add(f[1], model.predict(f[1:2])[0], 0)
+    res = _run("memory", memory.save(tmp_path / "two.json"))
+    assert res.exit_code == 0 and "the start model (no correction): it predicted these pushes best" in res.output
