@@ -126,7 +126,9 @@ def main():
     trials = make_trials(["both"], ["box_uniform"], args.trials, seed=args.seed)
     jobs = [(o, args.model, t.goal, t.start, t.index) for o in objects for t in trials]
     t0 = time.perf_counter()
-    with mp.get_context("spawn").Pool(args.workers) as pool:
+    from pokeplan.backends import one_blas_thread_per_worker
+
+    with one_blas_thread_per_worker(), mp.get_context("spawn").Pool(args.workers) as pool:
         rows = pool.map(run_one, jobs, chunksize=1)
     result = {}
     for o in objects:

@@ -189,7 +189,9 @@ def main():
     for objs, trials_n, seed in ((calib, args.trials, args.seed), (evals, args.eval_trials, args.eval_seed)):
         trials = make_trials(["both"], ["box_uniform"], trials_n, seed=seed)
         jobs += [(o, str(path), t.goal, t.start, t.index) for o in objs for t in trials]
-    with mp.get_context("spawn").Pool(args.workers) as pool:
+    from pokeplan.backends import one_blas_thread_per_worker
+
+    with one_blas_thread_per_worker(), mp.get_context("spawn").Pool(args.workers) as pool:
         rows = pool.map(run_one, jobs, chunksize=1)
     names = {o.name for o in calib}
     cal_rows = [r for r in rows if r["object"] in names and r["controls"]]
