@@ -51,7 +51,7 @@ def main():
     ap.add_argument("--own", default="", help="OBJECT=MODEL pairs, comma-separated")
     ap.add_argument("--out", default="experiments/results/physics_correction_limit.json")
     args = ap.parse_args()
-    from pokeplan.adapt import AdaptOptions, OnlineAdapter, with_centre_of_mass
+    from pokeplan.adapt import physics_proxy, with_centre_of_mass
     from pokeplan.dataset import Dataset
     from pokeplan.explore import explore
     from pokeplan.model import load_model
@@ -61,7 +61,7 @@ def main():
         raise SystemExit("--samples must be at least 1")
     own = dict(p.split("=", 1) for p in args.own.split(",") if p)
     net = load_model(args.model)
-    phys0 = OnlineAdapter(net, AdaptOptions(method="physics"))._physics0
+    phys0 = getattr(net, "prior", None) or physics_proxy(net)  # what the physics adaptation starts from
     start_com = np.asarray(net.object_spec.get("com_offset", (0.0, 0.0)), float)
     out = {}
     for name in args.objects.split(","):

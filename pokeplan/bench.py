@@ -390,13 +390,9 @@ def check_optimize_iterations(optimize_iterations: int | None) -> int | None:
 
 def check_rule(replan: str, track: bool) -> tuple[str, bool]:
     """The Kayser policies' execution rule: ``replan`` ("deviation", Kayser's rule, or "prediction")
-    and ``track`` (:attr:`ExecutionOptions.replan`, :attr:`ExecutionOptions.track`)."""
-    from .execute import REPLAN_RULES
-
-    if replan not in REPLAN_RULES:
-        raise InvalidArgument(f"replan must be one of {', '.join(REPLAN_RULES)}, got {replan!r:.30}")
-    if not isinstance(track, bool):
-        raise InvalidArgumentType(f"track must be True or False, got {track!r:.20}")
+    and ``track`` (:attr:`ExecutionOptions.replan`, :attr:`ExecutionOptions.track`), checked by
+    :class:`ExecutionOptions` itself before any worker starts."""
+    ExecutionOptions(replan=replan, track=track)
     return replan, track
 
 
