@@ -14,7 +14,9 @@ does not know). Each trial is Push-Net's "both" task (a goal position and orient
 scene instead (60 pushes). For each method (``none``: no adaptation; ``auto``, ``physics``,
 ``last_layer``: :mod:`pokeplan.adapt`; ``oracle``: no adaptation, the model corrected to the simulated
 object's true centre of mass by :func:`pokeplan.adapt.with_centre_of_mass`, the ceiling of
-adaptation; a ``+predict`` suffix replans with ``ExecutionOptions(replan="prediction")``: a
+adaptation; ``oracleK`` (K = 1, 2, ...): the start model until the run's K-th push is executed, then the
+oracle: the ceiling of adaptation within a run, whose first pushes are planned before anything is
+learned (a push teaches at most what the oracle knows); a ``+predict`` suffix replans with ``ExecutionOptions(replan="prediction")``: a
 deviation keeps the plan while the rest of it, predicted from the observed pose by the adapted
 model, still reaches the goal; a ``+track`` suffix follows the plan's poses with
 ``ExecutionOptions(track=True)``, :mod:`pokeplan.tracking`; an ``@MODEL`` suffix plans with that model instead of ``--model``,
@@ -71,6 +73,9 @@ def run_sequence(job):
         from pokeplan.model import load_model
 
         model = with_centre_of_mass(load_model(model), spec.com_offset)
+    late = _late_oracle(method, model, spec)
+    if late is not None:  # the start model for the first K pushes, then the oracle: see the module docstring
+        method = "physics"
     adapting = method not in ("none", "oracle")
     opts = ExecutionOptions(max_pushes=budget, adapt=adapting,
                             adapt_options=AdaptOptions(method=method) if adapting else None,
@@ -79,19 +84,60 @@ def run_sequence(job):
     tol = TOLERANCES["pushnet"]
     memory = ObjectMemory(spec, name) if "memory" in suffixes else None
     rows = []
-    for k, (goal, start, seed) in enumerate(queries):
-        rec = simulate_run(goal, start, obj, model, scene, "kayser", "both", seed=seed, success_tolerance=tol,
-                           plan_tolerance=_planner_tolerance("both", tol), options=opts,
-                           planner_options={"risk": risk} if risk else None, memory=memory, realism=realism)
-        calls = len(rec.plans)
-        rows.append({"object": name, "method": variant, "seed": seed, "sequence_index": k, "success": rec.success,
-                     "reason": rec.reason, "pushes": rec.num_pushes, "replans": rec.num_replans, "plan_calls": calls,
-                     "plan_time_per_call_s": sum(p.planning_time_s for p in rec.plans) / max(calls, 1),
-                     "first_plan_time_s": rec.plans[0].planning_time_s if rec.plans else None,
-                     # the run's wall time, and of it the world's pushes (the rest: planning, adapting, tracking)
-                     "run_time_s": rec.time_s, "execute_time_s": sum(s.execute_time_s for s in rec.steps),
-                     "adaptation": rec.adaptation})
+    import pokeplan.execute as execute
+
+    adapter_class = execute.OnlineAdapter
+    if late is not None:  # the executor builds this in place of an OnlineAdapter
+        execute.OnlineAdapter = late
+    try:
+        for k, (goal, start, seed) in enumerate(queries):
+            rec = simulate_run(goal, start, obj, model, scene, "kayser", "both", seed=seed, success_tolerance=tol,
+                               plan_tolerance=_planner_tolerance("both", tol), options=opts,
+                               planner_options={"risk": risk} if risk else None, memory=memory, realism=realism)
+            calls = len(rec.plans)
+            rows.append({"object": name, "method": variant, "seed": seed, "sequence_index": k,
+                         "success": rec.success, "reason": rec.reason, "pushes": rec.num_pushes,
+                         "replans": rec.num_replans, "plan_calls": calls,
+                         "plan_time_per_call_s": sum(p.planning_time_s for p in rec.plans) / max(calls, 1),
+                         "first_plan_time_s": rec.plans[0].planning_time_s if rec.plans else None,
+                         # the run's wall time, and of it the world's pushes (the rest: planning, adapting, tracking)
+                         "run_time_s": rec.time_s, "execute_time_s": sum(s.execute_time_s for s in rec.steps),
+                         "adaptation": rec.adaptation})
+    finally:
+        execute.OnlineAdapter = adapter_class
     return rows
+
+
+def _late_oracle(method: str, model, spec):
+    """For ``oracleK``: a class built like :class:`pokeplan.adapt.OnlineAdapter` whose model is the start
+    model until K pushes were learned from, then the start model corrected to ``spec``'s true centre
+    of mass; None for the other methods."""
+    if not (method.startswith("oracle") and method[len("oracle"):].isdigit()):
+        return None
+    k = int(method[len("oracle"):])
+    from pokeplan.adapt import with_centre_of_mass
+    from pokeplan.model import load_model
+
+    start = load_model(model) if isinstance(model, str) else model
+    oracle = with_centre_of_mass(start, spec.com_offset)
+
+    class LateOracle:
+        def __init__(self, model, options=None):
+            self.model, self.updates = model, 0
+
+        def update(self, features, displacement):
+            self.updates += 1
+            if self.updates >= k:
+                self.model = oracle
+            return self.model
+
+        def replay(self, features, displacements):
+            raise SystemExit("oracleK does not take a memory")
+
+        def summary(self):
+            return {"method": f"oracle{k}", "updates": self.updates}
+
+    return LateOracle
 
 
 def fresh_boxes(n: int, seed: int) -> list:
@@ -150,13 +196,15 @@ def main():
 
     objects, methods = args.objects.split(","), args.methods.split(",")
     objects += fresh_boxes(args.fresh_centres, args.seed)
-    known = ("none", *ADAPT_METHODS, "oracle")
+    known = ("none", *ADAPT_METHODS, "oracle", "oracleK")
     for m in methods:
         base, suffixes, _ = parse_variant(m)
+        if base.startswith("oracle") and base[len("oracle"):].isdigit() and int(base[len("oracle"):]) >= 1:
+            base = "oracleK"
         if base not in known or not suffixes <= {"predict", "memory", "track"}:
             raise SystemExit(f"--methods: {m!r} is not one of {', '.join(known)} with optional +predict, "
                              "+memory, +track and @MODEL")
-        if "memory" in suffixes and base in ("none", "oracle"):
+        if "memory" in suffixes and base in ("none", "oracle", "oracleK"):
             raise SystemExit(f"--methods: {m!r}: +memory needs an adapting method (it is learned from)")
     if args.sequence < 1:
         raise SystemExit("--sequence must be at least 1")
