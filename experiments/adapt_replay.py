@@ -12,8 +12,9 @@ sees):
 
 - ``start``: the model the runs start with;
 - ``auto``, ``physics``: :class:`pokeplan.adapt.OnlineAdapter` with its default options;
-- ``physics_noise7``: ``physics`` with a larger observation noise (7 mm, 0.09 rad; the default is 3 mm, 0.03 rad),
-  about what is left of a planned push's error once the centre of mass is known;
+- ``physics_noise3``: ``physics`` with the smaller observation noise that was the default until 2026-12-17
+  (3 mm, 0.03 rad; the default is 7 mm, 0.09 rad, about what is left of a planned push's error once the
+  centre of mass is known);
 - ``oracle``: the start model corrected to the object's true centre of mass
   (:func:`pokeplan.adapt.with_centre_of_mass`): what physics adaptation reaches once it knows it;
 - ``own``: the object's own shipped model, where there is one (models/OBJECT.safetensors);
@@ -71,7 +72,7 @@ def replay(rows, model_name: str, obj: str, conditioned: str | None = None) -> d
     if obj in shipped_model_names():
         fixed["own"] = load_model(obj)
     adapting = {"auto": (start, AdaptOptions()), "physics": (start, AdaptOptions(method="physics")),
-                "physics_noise7": (start, AdaptOptions(method="physics", noise=(0.007, 0.09)))}
+                "physics_noise3": (start, AdaptOptions(method="physics", noise=(0.003, 0.03)))}
     if conditioned:
         cm = load_model(conditioned)
         fixed["com_start"], fixed["com_oracle"] = cm, with_centre_of_mass(cm, load_object(obj).com_offset)

@@ -80,19 +80,20 @@ class AdaptOptions:
     (limit-surface scale, pusher friction, centre of mass x and y in m).
     correction_scale, noise: (m, rad) prior std of the last-layer correction and
     the observation noise of a displacement (``latent`` takes its noise from the
-    conditioned model's own noise model instead). A larger noise, (7 mm, 0.09 rad), about
-    what is left of a planned push's error once the centre of mass is known, predicts
-    the next push better (``experiments/adapt_replay.py``), but together with a tie
-    rule favouring the adapted models it did not change the replans significantly
-    (``experiments/results/bench_adapt_fresh_noise7.json`` against
-    ``bench_adapt_fresh_before.json``), so the default stays.
+    conditioned model's own noise model instead). The noise is not the sensor's: it is what
+    is left of a planned push's error once the centre of mass is known, (7 mm, 0.09 rad)
+    (``experiments/adapt_replay.py``'s oracle), the part of an error no change of the physics
+    parameters explains. With (3 mm, 0.03 rad), the default until 2026-12-17, the first
+    pushes' estimates overshot: on 200 fresh queries (seed 12) the larger noise lowered the
+    replans of every off-centre box by 8-17 % and left box_uniform's pushes as they were
+    (``experiments/results/bench_noise7_seed12.json`` against ``bench_noise3_seed12.json``).
     """
 
     method: str = "auto"
     window: int = 30
     prior_sigma: tuple[float, float, float, float] = (0.3, 0.15, 0.02, 0.02)
     correction_scale: tuple[float, float] = (0.005, 0.05)
-    noise: tuple[float, float] = (0.003, 0.03)
+    noise: tuple[float, float] = (0.007, 0.09)
 
     def __post_init__(self):
         if self.method not in ADAPT_METHODS:
