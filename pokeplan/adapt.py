@@ -85,8 +85,9 @@ class AdaptOptions:
     (``experiments/adapt_replay.py``'s oracle), the part of an error no change of the physics
     parameters explains. With (3 mm, 0.03 rad), the default until 2026-12-17, the first
     pushes' estimates overshot: on 200 fresh queries (seed 12) the larger noise lowered the
-    replans of every off-centre box by 8-17 % and left box_uniform's pushes as they were
-    (``experiments/results/bench_noise7_seed12.json`` against ``bench_noise3_seed12.json``).
+    replans of every off-centre box by 11-18 % (2.6-3.4 standard errors), the pushes by
+    0.01-0.07 (within one), and left box_uniform as it was
+    (``experiments/results/bench_noise7_seed12_pairs.json``).
     """
 
     method: str = "auto"

@@ -1,0 +1,95 @@
+"""Two methods of bench_adapt.py results compared query by query, from one result file or two.
+
+Usage (from the repository root):
+    python experiments/adapt_pairs.py BASELINE.json:METHOD OTHER.json:METHOD [--objects box_biased,box_corner]
+        [--baseline-object box_uniform] [--out experiments/results/adapt_pairs.json]
+
+Each side is a ``bench_adapt.py`` result and one of its methods (the same file may be named twice, with
+two methods). Runs are paired by object and query seed (both results must come from the same
+``--seed`` and ``--trials``, or the pairs are fewer: the JSON says how many); an object runs the same
+seeded goals whatever the method. With ``--baseline-object`` every object of the other side is paired
+with that object's runs on the baseline side instead (the issue's "pushes no more than box_uniform's
+own": ``none`` on box_uniform against an adapting method on box_corner). Per object: the pushes and replans per run of each side, the mean
+difference (other minus baseline) with its standard error, and how many queries changed their pushes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _results import load_results, save  # noqa: E402
+
+
+def side(spec: str) -> tuple[str, str, dict]:
+    """(file, method, {(object, seed): row}) of ``FILE.json:METHOD``."""
+    path, sep, method = spec.rpartition(":")
+    if not sep or not path or not method:
+        raise SystemExit(f"error: {spec!r} is not FILE.json:METHOD")
+    if not Path(path).is_file():
+        raise SystemExit(f"error: {path} does not exist")
+    rows = load_results(path).get("rows")
+    if not rows:
+        raise SystemExit(f"error: {path} has no runs (is it a bench_adapt.py result?)")
+    runs = {(r["object"], r["seed"]): r for r in rows if r["method"] == method}
+    if not runs:
+        methods = sorted({r["method"] for r in rows})
+        raise SystemExit(f"error: {path} has no method {method!r} (it has {', '.join(methods)})")
+    return path, method, runs
+
+
+def compare(a: dict, b: dict, objects, baseline_object: str | None = None) -> dict:
+    out = {}
+    for o in objects:
+        keys = sorted(k for k in b if k[0] == o and ((baseline_object or o), k[1]) in a)
+        if len(keys) < 2:
+            continue
+        base = {k: a[(baseline_object or o, k[1])] for k in keys}
+        entry = {"pairs": len(keys)}
+        for field in ("pushes", "replans"):
+            x = np.array([base[k][field] for k in keys], float)
+            y = np.array([b[k][field] for k in keys], float)
+            d = y - x
+            entry[field] = {"baseline": float(x.mean()), "other": float(y.mean()), "difference": float(d.mean()),
+                            "standard_error": float(d.std(ddof=1) / np.sqrt(len(d)))}
+        entry["queries_changed"] = int(sum(base[k]["pushes"] != b[k]["pushes"] for k in keys))
+        out[o] = entry
+    return out
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("baseline", help="FILE.json:METHOD")
+    ap.add_argument("other", help="FILE.json:METHOD")
+    ap.add_argument("--objects", default=None, help="comma-separated; default: every object both sides ran")
+    ap.add_argument("--baseline-object", default=None,
+                    help="pair every object of the other side with this object's runs on the baseline side")
+    ap.add_argument("--out", default="experiments/results/adapt_pairs.json")
+    args = ap.parse_args()
+    (fa, ma, a), (fb, mb, b) = side(args.baseline), side(args.other)
+    if args.baseline_object and args.baseline_object not in {k[0] for k in a}:
+        raise SystemExit(f"error: {fa} has no runs of {args.baseline_object} with {ma}")
+    both = sorted({k[0] for k in b} if args.baseline_object else {k[0] for k in a} & {k[0] for k in b})
+    objects = args.objects.split(",") if args.objects else both
+    missing = [o for o in objects if o not in both]
+    if missing:
+        raise SystemExit(f"error: {', '.join(missing)} not run by both sides (both ran {', '.join(both) or 'none'})")
+    result = compare(a, b, objects, args.baseline_object)
+    if not result:
+        raise SystemExit("error: no object has two or more queries run by both sides (the same --seed?)")
+    against = f" on {args.baseline_object}" if args.baseline_object else ""
+    print(f"{mb} ({fb}) minus {ma}{against} ({fa}), paired by query:")
+    for o, e in result.items():
+        p, r = e["pushes"], e["replans"]
+        print(f"  {o:15s} {e['pairs']:4d} pairs  pushes {p['baseline']:.2f} -> {p['other']:.2f} "
+              f"({p['difference']:+.2f} ± {p['standard_error']:.2f})  replans {r['baseline']:.2f} -> {r['other']:.2f} "
+              f"({r['difference']:+.2f} ± {r['standard_error']:.2f})  {e['queries_changed']} queries changed")
+    save(args.out, {"baseline": {"file": fa, "method": ma, "object": args.baseline_object}, "other": {"file": fb, "method": mb}, "objects": result})
+
+
+if __name__ == "__main__":
+    main()
