@@ -5,8 +5,9 @@ Usage (from the repository root):
         [--baseline-object box_uniform] [--out experiments/results/adapt_pairs.json]
 
 Each side is a ``bench_adapt.py`` result and one of its methods (the same file may be named twice, with
-two methods). Runs are paired by object and query seed (both results must come from the same
-``--seed`` and ``--trials``, or the pairs are fewer: the JSON says how many); an object runs the same
+two methods). Runs are paired by object and query index: both results must come from the same
+``--seed`` and ``--scene`` (checked from the commands their provenance records), and with fewer
+``--trials`` on one side the pairs are fewer (the JSON says how many); an object runs the same
 seeded goals whatever the method. With ``--baseline-object`` every object of the other side is paired
 with that object's runs on the baseline side instead (the issue's "pushes no more than box_uniform's
 own": ``none`` on box_uniform against an adapting method on box_corner). Per object: the pushes and replans per run of each side, the mean
@@ -16,6 +17,8 @@ difference (other minus baseline) with its standard error, and how many queries 
 from __future__ import annotations
 
 import argparse
+import json
+import re
 import sys
 from pathlib import Path
 
@@ -23,6 +26,17 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _results import load_results, save  # noqa: E402
+
+
+def query_options(path: str) -> dict:
+    """The --seed and --scene of the bench_adapt.py command that wrote ``path`` (its defaults where the
+    command does not give them; {} where the file records no command)."""
+    command = json.loads(Path(path).read_text()).get("provenance", {}).get("command")
+    if not command:
+        return {}
+    seed = re.search(r"--seed[ =](\S+)", command)
+    scene = re.search(r"--scene[ =](\S+)", command)
+    return {"seed": seed.group(1) if seed else "0", "scene": scene.group(1) if scene else None}
 
 
 def side(spec: str) -> tuple[str, str, dict]:
@@ -71,16 +85,24 @@ def main():
     ap.add_argument("--out", default="experiments/results/adapt_pairs.json")
     args = ap.parse_args()
     (fa, ma, a), (fb, mb, b) = side(args.baseline), side(args.other)
+    if (fa, ma) == (fb, mb):
+        raise SystemExit("error: both sides are the same method of the same file")
+    qa, qb = query_options(fa), query_options(fb)
+    if qa and qb and qa != qb:
+        raise SystemExit(f"error: {fa} and {fb} ran different queries (--seed {qa['seed']} and {qb['seed']}, "
+                         f"--scene {qa['scene']} and {qb['scene']}): their runs do not pair")
     if args.baseline_object and args.baseline_object not in {k[0] for k in a}:
         raise SystemExit(f"error: {fa} has no runs of {args.baseline_object} with {ma}")
     both = sorted({k[0] for k in b} if args.baseline_object else {k[0] for k in a} & {k[0] for k in b})
     objects = args.objects.split(",") if args.objects else both
     missing = [o for o in objects if o not in both]
     if missing:
-        raise SystemExit(f"error: {', '.join(missing)} not run by both sides (both ran {', '.join(both) or 'none'})")
+        who = "the other side" if args.baseline_object else "both sides"
+        raise SystemExit(f"error: {', '.join(missing)} not run by {who} (it ran {', '.join(both) or 'none'})")
     result = compare(a, b, objects, args.baseline_object)
-    if not result:
-        raise SystemExit("error: no object has two or more queries run by both sides (the same --seed?)")
+    few = [o for o in objects if o not in result]
+    if few:
+        raise SystemExit(f"error: {', '.join(few)}: fewer than two queries run by both sides")
     against = f" on {args.baseline_object}" if args.baseline_object else ""
     print(f"{mb} ({fb}) minus {ma}{against} ({fa}), paired by query:")
     for o, e in result.items():

@@ -15,8 +15,9 @@ scene instead (60 pushes). For each method (``none``: no adaptation; ``auto``, `
 ``last_layer``: :mod:`pokeplan.adapt`; ``oracle``: no adaptation, the model corrected to the simulated
 object's true centre of mass by :func:`pokeplan.adapt.with_centre_of_mass`, the ceiling of
 adaptation; ``oracleK`` (K = 1, 2, ...): the start model until the run's K-th push is executed, then the
-oracle: the ceiling of adaptation within a run, whose first pushes are planned before anything is
-learned (a push teaches at most what the oracle knows); a ``+predict`` suffix replans with ``ExecutionOptions(replan="prediction")``: a
+oracle (used, like an adapted model, from the run's next check or replan on): what an estimator that
+found the true centre of mass after K pushes would reach within a run, whose first pushes are planned
+before anything is learned; a ``+predict`` suffix replans with ``ExecutionOptions(replan="prediction")``: a
 deviation keeps the plan while the rest of it, predicted from the observed pose by the adapted
 model, still reaches the goal; a ``+track`` suffix follows the plan's poses with
 ``ExecutionOptions(track=True)``, :mod:`pokeplan.tracking`; an ``@MODEL`` suffix plans with that model instead of ``--model``,
@@ -36,6 +37,7 @@ from __future__ import annotations
 import argparse
 import multiprocessing as mp
 import os
+import re
 import sys
 import time
 from pathlib import Path
@@ -108,13 +110,19 @@ def run_sequence(job):
     return rows
 
 
+def late_oracle_pushes(method: str) -> int | None:
+    """K of a method ``oracleK`` (K a positive integer without leading zeros), else None."""
+    m = re.fullmatch(r"oracle([1-9][0-9]*)", method)
+    return int(m.group(1)) if m else None
+
+
 def _late_oracle(method: str, model, spec):
     """For ``oracleK``: a class built like :class:`pokeplan.adapt.OnlineAdapter` whose model is the start
     model until K pushes were learned from, then the start model corrected to ``spec``'s true centre
     of mass; None for the other methods."""
-    if not (method.startswith("oracle") and method[len("oracle"):].isdigit()):
+    k = late_oracle_pushes(method)
+    if k is None:
         return None
-    k = int(method[len("oracle"):])
     from pokeplan.adapt import with_centre_of_mass
     from pokeplan.model import load_model
 
@@ -126,13 +134,15 @@ def _late_oracle(method: str, model, spec):
             self.model, self.updates = model, 0
 
         def update(self, features, displacement):
+            if not (np.all(np.isfinite(features)) and np.all(np.isfinite(displacement))):
+                return self.model  # as OnlineAdapter: a lost track teaches nothing
             self.updates += 1
             if self.updates >= k:
                 self.model = oracle
             return self.model
 
         def replay(self, features, displacements):
-            raise SystemExit("oracleK does not take a memory")
+            raise RuntimeError("oracleK does not take a memory")
 
         def summary(self):
             return {"method": f"oracle{k}", "updates": self.updates}
@@ -196,15 +206,15 @@ def main():
 
     objects, methods = args.objects.split(","), args.methods.split(",")
     objects += fresh_boxes(args.fresh_centres, args.seed)
-    known = ("none", *ADAPT_METHODS, "oracle", "oracleK")
+    known = ("none", *ADAPT_METHODS, "oracle")
     for m in methods:
         base, suffixes, _ = parse_variant(m)
-        if base.startswith("oracle") and base[len("oracle"):].isdigit() and int(base[len("oracle"):]) >= 1:
-            base = "oracleK"
+        if late_oracle_pushes(base) is not None:
+            base = "oracle"  # what the checks below allow for it
         if base not in known or not suffixes <= {"predict", "memory", "track"}:
-            raise SystemExit(f"--methods: {m!r} is not one of {', '.join(known)} with optional +predict, "
-                             "+memory, +track and @MODEL")
-        if "memory" in suffixes and base in ("none", "oracle", "oracleK"):
+            raise SystemExit(f"--methods: {m!r} is not one of {', '.join(known)}, oracleK (K = 1, 2, ...) with "
+                             "optional +predict, +memory, +track and @MODEL")
+        if "memory" in suffixes and base in ("none", "oracle"):
             raise SystemExit(f"--methods: {m!r}: +memory needs an adapting method (it is learned from)")
     if args.sequence < 1:
         raise SystemExit("--sequence must be at least 1")

@@ -85,9 +85,10 @@ class AdaptOptions:
     (``experiments/adapt_replay.py``'s oracle), the part of an error no change of the physics
     parameters explains. With (3 mm, 0.03 rad), the default until 2026-12-17, the first
     pushes' estimates overshot: on 200 fresh queries (seed 12) the larger noise lowered the
-    replans of every off-centre box by 11-18 % (2.6-3.4 standard errors), the pushes by
+    replans of every off-centre box by 11-18 % (2.4-3.4 standard errors), the pushes by
     0.01-0.07 (within one), and left box_uniform as it was
-    (``experiments/results/bench_noise7_seed12_pairs.json``).
+    (``experiments/results/bench_noise7_seed12_pairs.json``). ``last_layer`` (no candidate of
+    ``auto``) uses the same noise.
     """
 
     method: str = "auto"
