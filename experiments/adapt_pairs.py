@@ -25,13 +25,12 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _results import load_results, save  # noqa: E402
+from _results import save  # noqa: E402
 
 
-def query_options(path: str) -> dict:
-    """The --seed and --scene of the bench_adapt.py command that wrote ``path`` (its defaults where the
-    command does not give them; {} where the file records no command)."""
-    command = json.loads(Path(path).read_text()).get("provenance", {}).get("command")
+def query_options(command: str | None) -> dict:
+    """The --seed and --scene of a bench_adapt.py ``command`` (its defaults where it does not give them;
+    {} without a command)."""
     if not command:
         return {}
     seed = re.search(r"--seed[ =](\S+)", command)
@@ -39,21 +38,25 @@ def query_options(path: str) -> dict:
     return {"seed": seed.group(1) if seed else "0", "scene": scene.group(1) if scene else None}
 
 
-def side(spec: str) -> tuple[str, str, dict]:
-    """(file, method, {(object, seed): row}) of ``FILE.json:METHOD``."""
+def side(spec: str) -> tuple[str, str, dict, dict]:
+    """(file, method, {(object, seed): row}, its query options) of ``FILE.json:METHOD``."""
     path, sep, method = spec.rpartition(":")
     if not sep or not path or not method:
         raise SystemExit(f"error: {spec!r} is not FILE.json:METHOD")
     if not Path(path).is_file():
         raise SystemExit(f"error: {path} does not exist")
-    rows = load_results(path).get("rows")
+    try:
+        data = json.loads(Path(path).read_text())
+        rows = data["results"].get("rows")
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
+        raise SystemExit(f"error: cannot read {path}: {exc}") from None
     if not rows:
         raise SystemExit(f"error: {path} has no runs (is it a bench_adapt.py result?)")
     runs = {(r["object"], r["seed"]): r for r in rows if r["method"] == method}
     if not runs:
         methods = sorted({r["method"] for r in rows})
         raise SystemExit(f"error: {path} has no method {method!r} (it has {', '.join(methods)})")
-    return path, method, runs
+    return path, method, runs, query_options((data.get("provenance") or {}).get("command"))
 
 
 def compare(a: dict, b: dict, objects, baseline_object: str | None = None) -> dict:
@@ -84,10 +87,9 @@ def main():
                     help="pair every object of the other side with this object's runs on the baseline side")
     ap.add_argument("--out", default="experiments/results/adapt_pairs.json")
     args = ap.parse_args()
-    (fa, ma, a), (fb, mb, b) = side(args.baseline), side(args.other)
+    (fa, ma, a, qa), (fb, mb, b, qb) = side(args.baseline), side(args.other)
     if (fa, ma) == (fb, mb):
         raise SystemExit("error: both sides are the same method of the same file")
-    qa, qb = query_options(fa), query_options(fb)
     if qa and qb and qa != qb:
         raise SystemExit(f"error: {fa} and {fb} ran different queries (--seed {qa['seed']} and {qb['seed']}, "
                          f"--scene {qa['scene']} and {qb['scene']}): their runs do not pair")

@@ -70,17 +70,21 @@ def run_sequence(job):
     method, suffixes, model_name = parse_variant(variant)
     model = model_name or model
     budget = SCENE_PUSH_BUDGET if scene else 25
-    if method == "oracle":  # the start model corrected to the simulated object's true centre of mass
+    late_k = late_oracle_pushes(method)
+    late = None
+    if method == "oracle" or late_k:  # the start model corrected to the simulated object's true centre of mass
         from pokeplan.adapt import with_centre_of_mass
         from pokeplan.model import load_model
 
-        model = with_centre_of_mass(load_model(model), spec.com_offset)
-    late = _late_oracle(method, model, spec)
-    if late is not None:  # the start model for the first K pushes, then the oracle: see the module docstring
-        method = "physics"
+        oracle = with_centre_of_mass(load_model(model), spec.com_offset)
+        if late_k:  # the start model for the first K pushes, then the oracle: see the module docstring
+            late = _late_oracle(late_k, oracle)
+        else:
+            model = oracle
     adapting = method not in ("none", "oracle")
     opts = ExecutionOptions(max_pushes=budget, adapt=adapting,
-                            adapt_options=AdaptOptions(method=method) if adapting else None,
+                            # oracleK's adapter replaces OnlineAdapter below and ignores the options
+                            adapt_options=AdaptOptions(method="auto" if late else method) if adapting else None,
                             replan="prediction" if "predict" in suffixes else "deviation", track="track" in suffixes,
                             optimize="all" if optimize_iterations else None, optimize_iterations=optimize_iterations)
     tol = TOLERANCES["pushnet"]
@@ -116,18 +120,9 @@ def late_oracle_pushes(method: str) -> int | None:
     return int(m.group(1)) if m else None
 
 
-def _late_oracle(method: str, model, spec):
+def _late_oracle(k: int, oracle):
     """For ``oracleK``: a class built like :class:`pokeplan.adapt.OnlineAdapter` whose model is the start
-    model until K pushes were learned from, then the start model corrected to ``spec``'s true centre
-    of mass; None for the other methods."""
-    k = late_oracle_pushes(method)
-    if k is None:
-        return None
-    from pokeplan.adapt import with_centre_of_mass
-    from pokeplan.model import load_model
-
-    start = load_model(model) if isinstance(model, str) else model
-    oracle = with_centre_of_mass(start, spec.com_offset)
+    model until ``k`` pushes were learned from, then ``oracle``."""
 
     class LateOracle:
         def __init__(self, model, options=None):
