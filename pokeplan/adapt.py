@@ -33,14 +33,22 @@ to a file):
   given the window's pushes (uniform prior over the trained range, the model's own noise model,
   :meth:`pokeplan.conditioned.ConditionedModel.push_noise`), and the same network at that centre. Planning costs what it cost.
 - ``auto`` (the default): ``latent`` for a conditioned model; for the others ``physics``
-  beside the start model, and after each push the one of the two whose one-step-ahead
-  predictions of the run's pushes were best so far. Each push is predicted
-  before it is learned from, so this choice is made out of sample: an
-  adaptation that does not help (a footprint the few physics parameters cannot
-  explain) is not used. After the first push the two tie (both predicted it
-  with the start model), and ``physics`` is used: choosing the start model there
-  cost up to a third of a push per run on off-centre boxes (box_corner, box_fresh0;
-  ``experiments/results/bench_auto_tie_before.json`` against ``bench_auto_tie_after.json``). ``last_layer`` used to be a third candidate; after two
+  beside the start model, and after each push the one of the two whose predictive distributions
+  explained the run's pushes best: the lowest sum of negative log densities of each push's
+  observed displacement, each push predicted before it is learned from (out of sample). The start
+  model predicts a Gaussian with the observation ``noise``; the correction the same noise plus its
+  parameters' posterior covariance (the Gauss-Newton normal matrix's inverse) propagated through
+  the physics model's Jacobian at the push. For a linear Gaussian model this sum is the log
+  marginal likelihood (evidence) of the pushes, so the choice is Bayesian model selection between
+  "the start model is right" and "the physics parameters moved": a first push the start model
+  predicted within its noise speaks for it; a push far off speaks for the correction, whose
+  uncertain parameters predict a wider distribution; pushes learned from later weigh by what the
+  correction then knows. An adaptation that does not help (a footprint the few physics parameters
+  cannot explain) is not used. Until 2026-12-17 the score was the sum of one-step SE(2) errors,
+  which charged the correction in full for the errors of its first, unsure pushes
+  (``experiments/results/bench_evidence_seed13_pairs.json``: what the change did); a tie after the
+  first push went to the correction (``experiments/results/bench_auto_tie_before.json`` against
+  ``bench_auto_tie_after.json``). ``last_layer`` used to be a third candidate; after two
   pushes with large errors it shifted every predicted rotation (its linear kernel of
   ReLU activations correlates nearly all pushes), won the one-step comparison by a
   hair, and the planner then found no plan in its time limit
@@ -116,10 +124,9 @@ class OnlineAdapter:
         model: the model the run starts with (any kind); it is never modified.
         options: :class:`AdaptOptions`. With method ``auto`` the adapter runs the
             ``physics`` adaptation beside the start model and after each push returns
-            the one of the two whose one-step-ahead predictions of this run's pushes
-            were best so far (each push is predicted before it is learned from, so the
-            comparison is out of sample; on a tie, the correction). A correction that
-            does not help is not used.
+            the one of the two whose predictive distributions explained this run's pushes
+            best (each push predicted before it is learned from; the module docstring has
+            the score). A correction that does not help is not used.
     """
 
     def __init__(self, model, options: AdaptOptions | None = None):
@@ -153,7 +160,8 @@ class OnlineAdapter:
 
             names = ["physics"]  # not last_layer: see the module docstring
             self._candidates = {n: OnlineAdapter(model, replace(self.options, method=n)) for n in names}
-            self._scores = {"none": 0.0, **{n: 0.0 for n in names}}
+            self._scores = {"none": 0.0, **{n: 0.0 for n in names}}  # negative log predictive densities
+            self._errors = dict(self._scores)  # SE(2) one-step errors, for information
             self.chosen = "none"
         if method == "physics":
             self._physics0 = prior if prior is not None else physics_proxy(model)
@@ -161,6 +169,7 @@ class OnlineAdapter:
             self._physics0_synthetic = self._physics0.predict(self._synthetic)
             self._ridge = [_ridge_operator(net, self._synthetic) for net in _networks(model)]
             self._theta, self._theta_model = self._physics0.params, self._physics0
+            self._posterior_cov = np.diag(np.asarray(self.options.prior_sigma, float) ** 2)
 
     @property
     def pushes(self) -> int:
@@ -213,21 +222,34 @@ class OnlineAdapter:
 
     def _select(self, f, y):
         """Score every candidate's prediction of this push (before learning from it), update them,
-        and return the model with the lowest sum of one-step-ahead SE(2) errors (on a tie, as after
-        the first push, the correction's)."""
+        and return the model whose predictive distributions explained the run's pushes best: the
+        lowest sum of negative log predictive densities (see the module docstring; on a tie the
+        correction's). The SE(2) one-step errors are summed beside it, for information."""
         eta = self.initial.eta
-        models = {"none": self.initial, **{n: a.model for n, a in self._candidates.items()}}
+        physics = self._candidates["physics"]
+        models = {"none": self.initial, "physics": physics.model}
+        noise = _noise_cov(self.options.noise)
         for name, m in models.items():
             e = m.predict(f[None])[0] - y
-            self._scores[name] += math.hypot(e[0], e[1]) + eta * abs(float(se2.wrap_angle(e[2])))
-        for a in self._candidates.values():
-            a.update(f, y)
+            e[2] = se2.wrap_angle(e[2])
+            cov = noise if name == "none" else physics.predictive_cov(f)
+            self._scores[name] += 0.5 * float(e @ np.linalg.solve(cov, e)) + 0.5 * math.log(np.linalg.det(cov))
+            self._errors[name] += math.hypot(e[0], e[1]) + eta * abs(float(e[2]))
+        physics.update(f, y)
         best = min(self._scores, key=lambda n: (self._scores[n], n == "none"))
         self.chosen = best
-        self.model = self.initial if best == "none" else self._candidates[best].model
-        self.last_info = {"chosen": best, "one_step_errors": {k: round(float(v), 6) for k, v in self._scores.items()},
-                          **self._candidates["physics"].last_info}
+        self.model = self.initial if best == "none" else physics.model
+        self.last_info = {"chosen": best, "log_scores": {k: round(float(v), 4) for k, v in self._scores.items()},
+                          "one_step_errors": {k: round(float(v), 6) for k, v in self._errors.items()},
+                          **physics.last_info}
         return self.model
+
+    def predictive_cov(self, features) -> np.ndarray:
+        """(3, 3) covariance of the physics adaptation's prediction of one push (features (5,)): the
+        observation noise plus the parameters' posterior covariance (Gauss-Newton, linearised at the
+        current estimate) propagated through the physics model's Jacobian at that push."""
+        J = _jacobian(self._theta_model, np.asarray(features, float).reshape(1, 5))[0]  # (3, 4)
+        return _noise_cov(self.options.noise) + J @ self._posterior_cov @ J.T
 
     def _physics(self, F, Y):
         base = self.initial
@@ -251,6 +273,7 @@ class OnlineAdapter:
             if np.all(np.abs(step) < (1e-3, 1e-3, 1e-4, 1e-4)):
                 break
         self._theta, self._theta_model = theta, model
+        self._posterior_cov = np.linalg.inv(a)  # of the last linearisation
         self.last_info = {"parameters": {k: float(v) for k, v in zip(PARAMS, theta)},
                           "start_parameters": {k: float(v) for k, v in zip(PARAMS, theta0)}}
         return self._corrected(model)
@@ -426,6 +449,12 @@ def _ridge_operator(net, features, ridge: float = 1e-3) -> np.ndarray:
     gram = h.T @ h
     lam = ridge * float(np.trace(gram)) / len(gram)
     return np.linalg.solve(gram + lam * np.eye(len(gram)), h.T)
+
+
+def _noise_cov(noise) -> np.ndarray:
+    """(3, 3) diagonal covariance of an observed displacement from the (translation m, angle rad) noise."""
+    n_t, n_a = noise
+    return np.diag([n_t ** 2, n_t ** 2, n_a ** 2])
 
 
 def _split(dwb):

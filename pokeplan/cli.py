@@ -937,10 +937,7 @@ def memory_cmd(path, model_name, as_json):
     if "chosen" in a:
         chosen = {"none": "the start model (no correction)", "physics": "the physics correction",
                   "last_layer": "the last-layer correction"}.get(a["chosen"], a["chosen"])
-        errors = a.get("one_step_errors") or {}
-        why = ("no push has told the two apart yet (a tie goes to the correction)"
-               if len(set(errors.values())) == 1 and len(errors) > 1
-               else "it predicted these pushes best, each before learning from it")
+        why = "its predictions explained these pushes best, each predicted before learning from it"
         click.echo(f"  a run would plan with {chosen}: {why}")
 
 

@@ -247,25 +247,31 @@ def test_adaptation_options_are_checked():
         AdaptOptions(window=0)
 
 
-def test_auto_uses_the_physics_correction_until_it_predicts_worse():
-    """After the first push neither candidate has predicted a push it could have learned anything
-    for (their scores tie), so auto uses the physics correction the pushes call for; once the start
-    model predicts the run's pushes better out of sample, auto goes back to it."""
+def test_auto_chooses_the_model_whose_predictions_explain_the_pushes():
+    """auto compares the start model and the physics correction by the likelihood of the run's pushes,
+    each predicted before it is learned from: a push the start model predicted well speaks for it (the
+    correction, unsure of its parameters, predicts a wider distribution); a push turned far more than it
+    said speaks for the correction; once later pushes land where the start model says, auto goes back
+    to it and stays there."""
     model = load_model("box_uniform")
     spec = load_object("box_uniform")
+    f = spec.features(np.array([[0.3, 0.2, 0.05], [0.5, -0.2, 0.04], [0.1, 0.1, 0.06], [0.7, 0.0, 0.05],
+                                [0.9, 0.3, 0.03]]))
+    as_predicted = OnlineAdapter(model)
+    assert as_predicted.update(f[0], model.predict(f[:1])[0]) is model and as_predicted.chosen == "none"
     adapter = OnlineAdapter(model)
-    f = spec.features(np.array([[0.3, 0.2, 0.05], [0.5, -0.2, 0.04], [0.1, 0.1, 0.06], [0.7, 0.0, 0.05]]))
     y0 = model.predict(f[:1])[0] + (0.0, 0.0, 0.3)  # turned far more than the model says
     adapted = adapter.update(f[0], y0)
-    errors = adapter.last_info["one_step_errors"]
-    assert adapter.chosen == "physics" and adapted is not model and errors["none"] == errors["physics"]
+    scores = adapter.last_info["log_scores"]
+    assert adapter.chosen == "physics" and adapted is not model and scores["physics"] < scores["none"]
+    assert adapter.last_info["one_step_errors"]["none"] == adapter.last_info["one_step_errors"]["physics"]
     assert not np.allclose(adapted.predict(f[1:2]), model.predict(f[1:2]))
-    # a push as the start model predicts it: the start model was right after all, and stays chosen
-    adapted = adapter.update(f[1], model.predict(f[1:2])[0])
-    assert adapter.chosen == "none" and adapted is model
-    for k in (2, 3):
-        adapted = adapter.update(f[k], model.predict(f[k:k + 1])[0])
-    assert adapter.chosen == "none" and adapted is model
+    chosen = []
+    for k in range(1, len(f)):  # pushes as the start model predicts them: it was right after all
+        adapter.update(f[k], model.predict(f[k:k + 1])[0])
+        chosen.append(adapter.chosen)
+    assert "none" in chosen[:2] and chosen[chosen.index("none"):] == ["none"] * (len(chosen) - chosen.index("none"))
+    assert adapter.model is model
 
 
 def test_a_run_with_adaptation_gives_the_planner_its_model_back():
@@ -276,7 +282,7 @@ def test_a_run_with_adaptation_gives_the_planner_its_model_back():
     rec = simulate_run((0.15, 0.05, 0.6), (0, 0, 0), "box_corner", model, None, "kayser", "both", seed=0,
                        options=ExecutionOptions(adapt=True), success_tolerance=(0.05, math.radians(10)))
     assert rec.success and rec.adaptation["method"] == "auto" and rec.adaptation["chosen"] in ("none", "physics")
-    assert set(rec.adaptation["one_step_errors"]) == {"none", "physics"}  # last_layer is no candidate of auto
+    assert set(rec.adaptation["log_scores"]) == {"none", "physics"}  # last_layer is no candidate of auto
     assert rec.adaptation["updates"] == rec.num_pushes
     assert rec.to_dict()["adaptation"]["updates"] == rec.num_pushes
 

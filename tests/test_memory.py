@@ -214,16 +214,18 @@ def test_run_memory_keeps_a_failed_runs_pushes_and_claims_an_unlabelled_file(tmp
     assert len(ObjectMemory.load(path, load_object("box_uniform"))) == 1
 
 
-def test_memory_command_says_when_no_push_has_told_the_candidates_apart(tmp_path):
-    """One push: auto's two candidates predicted it with the same model, so the command says the
-    tie went to the correction; a second push the start model predicts exactly decides for it."""
+def test_memory_command_says_which_model_a_run_would_plan_with(tmp_path):
+    """A push turned far more than the start model says: the command names the physics correction;
+    after pushes the start model predicts exactly, it names the start model."""
     spec, model = load_object("box_uniform"), load_model("box_uniform")
-    f = spec.features(np.array([[0.3, 0.2, 0.05], [0.5, -0.2, 0.04]]))
+    f = spec.features(np.array([[0.3, 0.2, 0.05], [0.5, -0.2, 0.04], [0.1, 0.1, 0.06], [0.7, 0.0, 0.05]]))
     memory = ObjectMemory(spec, "box")
     memory.add(f[0], model.predict(f[:1])[0] + (0.0, 0.0, 0.3), 0)
     one = memory.save(tmp_path / "one.json")
     res = _run("memory", one)
-    assert res.exit_code == 0 and "the physics correction: no push has told the two apart" in res.output, res.output
-    memory.add(f[1], model.predict(f[1:2])[0], 0)
-    res = _run("memory", memory.save(tmp_path / "two.json"))
-    assert res.exit_code == 0 and "the start model (no correction): it predicted these pushes best" in res.output
+    assert res.exit_code == 0 and "the physics correction: its predictions explained these pushes best" in res.output, \
+        res.output
+    for k in (1, 2, 3):
+        memory.add(f[k], model.predict(f[k:k + 1])[0], 0)
+    res = _run("memory", memory.save(tmp_path / "four.json"))
+    assert res.exit_code == 0 and "the start model (no correction): its predictions explained these pushes best" in res.output
