@@ -33,20 +33,23 @@ to a file):
   given the window's pushes (uniform prior over the trained range, the model's own noise model,
   :meth:`pokeplan.conditioned.ConditionedModel.push_noise`), and the same network at that centre. Planning costs what it cost.
 - ``auto`` (the default): ``latent`` for a conditioned model; for the others ``physics``
-  beside the start model, and after each push the one of the two whose predictive distributions
-  explained the run's pushes best: the lowest sum of negative log densities of each push's
-  observed displacement, each push predicted before it is learned from (out of sample). The start
-  model predicts a Gaussian with the observation ``noise``; the correction the same noise plus its
-  parameters' posterior covariance (the Gauss-Newton normal matrix's inverse) propagated through
-  the physics model's Jacobian at the push. For a linear Gaussian model this sum is the log
-  marginal likelihood (evidence) of the pushes, so the choice is Bayesian model selection between
-  "the start model is right" and "the physics parameters moved": a first push the start model
-  predicted within its noise speaks for it; a push far off speaks for the correction, whose
-  uncertain parameters predict a wider distribution; pushes learned from later weigh by what the
-  correction then knows. An adaptation that does not help (a footprint the few physics parameters
-  cannot explain) is not used. Until 2026-12-17 the score was the sum of one-step SE(2) errors,
-  which charged the correction in full for the errors of its first, unsure pushes
-  (``experiments/results/bench_evidence_seed13_pairs.json``: what the change did); a tie after the
+  beside the start model, weighed by how well each explained the run's pushes: the sum of
+  negative log densities of each push's observed displacement, each push predicted before it is
+  learned from (out of sample). The start model predicts a Gaussian with the observation
+  ``noise``; the correction the same noise plus its parameters' posterior covariance (the
+  Gauss-Newton normal matrix's inverse) propagated through the physics model's Jacobian at the
+  push. For a linear Gaussian model this sum is the log marginal likelihood (evidence) of the
+  pushes, so the two sums give the posterior probability ``weight`` that the physics parameters
+  moved rather than the start model being right (even prior odds), and the run plans with the
+  start model plus ``weight`` times the correction (Bayesian model averaging of the two
+  predictions; the output-layer correction is linear, so this costs nothing at planning). A first
+  push the start model predicted within its noise speaks for it; a push far off speaks for the
+  correction, whose uncertain parameters predict a wider distribution; pushes learned from later
+  weigh by what the correction then knows. An adaptation that does not help (a footprint the
+  few physics parameters cannot explain) loses its weight. Until 2026-12-17 ``auto`` chose one of
+  the two by the sum of their one-step SE(2) errors, which charged the correction in full for the
+  errors of its first, unsure pushes (``experiments/results/bench_bma_seed14_pairs.json``: what the
+  change did); a tie after the
   first push went to the correction (``experiments/results/bench_auto_tie_before.json`` against
   ``bench_auto_tie_after.json``). ``last_layer`` used to be a third candidate; after two
   pushes with large errors it shifted every predicted rotation (its linear kernel of
@@ -124,9 +127,9 @@ class OnlineAdapter:
         model: the model the run starts with (any kind); it is never modified.
         options: :class:`AdaptOptions`. With method ``auto`` the adapter runs the
             ``physics`` adaptation beside the start model and after each push returns
-            the one of the two whose predictive distributions explained this run's pushes
-            best (each push predicted before it is learned from; the module docstring has
-            the score). A correction that does not help is not used.
+            the start model plus the correction weighed by its posterior probability, from
+            how well each predicted this run's pushes before learning from them (the module
+            docstring has the score). A correction that does not help loses its weight.
     """
 
     def __init__(self, model, options: AdaptOptions | None = None):
@@ -163,6 +166,7 @@ class OnlineAdapter:
             self._scores = {"none": 0.0, **{n: 0.0 for n in names}}  # negative log predictive densities
             self._errors = dict(self._scores)  # SE(2) one-step errors, for information
             self.chosen = "none"
+            self.weight = 0.0  # the correction's posterior probability
         if method == "physics":
             self._physics0 = prior if prior is not None else physics_proxy(model)
             self._synthetic = _synthetic_pushes(self._physics0.contour)
@@ -170,6 +174,7 @@ class OnlineAdapter:
             self._ridge = [_ridge_operator(net, self._synthetic) for net in _networks(model)]
             self._theta, self._theta_model = self._physics0.params, self._physics0
             self._posterior_cov = np.diag(np.asarray(self.options.prior_sigma, float) ** 2)
+            self._delta = self._delta_of = None  # the last change on the synthetic pushes, and its physics model
 
     @property
     def pushes(self) -> int:
@@ -221,10 +226,10 @@ class OnlineAdapter:
         return self.initial.at(mean, cov)
 
     def _select(self, f, y):
-        """Score every candidate's prediction of this push (before learning from it), update them,
-        and return the model whose predictive distributions explained the run's pushes best: the
-        lowest sum of negative log predictive densities (see the module docstring; on a tie the
-        correction's). The SE(2) one-step errors are summed beside it, for information."""
+        """Score both candidates' predictions of this push (before learning from it) by their
+        negative log predictive densities, update the correction, and return the start model
+        corrected by the correction's posterior probability times its change (see the module
+        docstring). The SE(2) one-step errors are summed beside the scores, for information."""
         eta = self.initial.eta
         physics = self._candidates["physics"]
         models = {"none": self.initial, "physics": physics.model}
@@ -236,13 +241,25 @@ class OnlineAdapter:
             self._scores[name] += 0.5 * float(e @ np.linalg.solve(cov, e)) + 0.5 * math.log(np.linalg.det(cov))
             self._errors[name] += math.hypot(e[0], e[1]) + eta * abs(float(e[2]))
         physics.update(f, y)
-        best = min(self._scores, key=lambda n: (self._scores[n], n == "none"))
-        self.chosen = best
-        self.model = self.initial if best == "none" else physics.model
-        self.last_info = {"chosen": best, "log_scores": {k: round(float(v), 4) for k, v in self._scores.items()},
+        log_odds = self._scores["none"] - self._scores["physics"]  # log P(physics | pushes) / P(none | pushes)
+        self.weight = 1.0 / (1.0 + math.exp(-min(max(log_odds, -50.0), 50.0)))
+        self.chosen = "physics" if self.weight >= 0.5 else "none"
+        self.model = self.initial if self.weight < MIN_WEIGHT else physics.corrected(self.weight)
+        self.last_info = {"chosen": self.chosen, "weight": round(self.weight, 6),
+                          "log_scores": {k: round(float(v), 4) for k, v in self._scores.items()},
                           "one_step_errors": {k: round(float(v), 6) for k, v in self._errors.items()},
                           **physics.last_info}
         return self.model
+
+    def corrected(self, weight: float = 1.0):
+        """The start model with ``weight`` (0..1) times the physics adaptation's current change:
+        the output-layer corrections scale linearly (a physics-only model moves its parameters
+        that fraction of the way)."""
+        if self.method != "physics":
+            raise InvalidArgument("corrected(weight) is the physics adaptation's")
+        if weight == 1.0:
+            return self.model
+        return self._corrected(self._theta_model, weight)
 
     def predictive_cov(self, features) -> np.ndarray:
         """(3, 3) covariance of the physics adaptation's prediction of one push (features (5,)): the
@@ -278,12 +295,18 @@ class OnlineAdapter:
                           "start_parameters": {k: float(v) for k, v in zip(PARAMS, theta0)}}
         return self._corrected(model)
 
-    def _corrected(self, model):
-        """The start model with its physics part moved to the quasi-static ``model``'s parameters."""
+    def _corrected(self, model, weight: float = 1.0):
+        """The start model with its physics part moved to the quasi-static ``model``'s parameters
+        (``weight`` < 1: that fraction of the change)."""
         base = self.initial
         if not self._ridge:  # a physics-only model: the new parameters are the model
+            if weight != 1.0:
+                theta0 = self._physics0.params
+                model = self._physics0.with_params(theta0 + weight * (model.params - theta0))
             return base.with_prior(model)
-        delta = model.predict(self._synthetic) - self._physics0_synthetic  # (S, 3)
+        if self._delta_of is not model:  # the change on the synthetic pushes, once per estimate
+            self._delta, self._delta_of = model.predict(self._synthetic) - self._physics0_synthetic, model  # (S, 3)
+        delta = weight * self._delta
         nets = [net.with_output_correction(*_split(g @ delta)) for net, g in zip(_networks(base), self._ridge)]
         if base.kind == "mlp":
             return nets[0]
@@ -362,6 +385,7 @@ def with_centre_of_mass(model, com) -> object:
 
 
 SYNTHETIC_PUSHES = 256
+MIN_WEIGHT = 1e-6  # auto: below this posterior probability the correction is left out (the start model itself)
 GAUSS_NEWTON_STEPS = 2  # per push, from the last push's estimate (warm start)
 _PROXIES: dict = {}  # fingerprint -> physics proxy of a network (one process's cache)
 

@@ -934,11 +934,10 @@ def memory_cmd(path, model_name, as_json):
         p = a["parameters"]
         click.echo(f"  physics estimate: limit-surface scale {p['ls_scale']:.3f}, pusher friction "
                    f"{p['pusher_friction']:.3f}, centre of mass ({p['com_x'] * 100:+.2f}, {p['com_y'] * 100:+.2f}) cm")
-    if "chosen" in a:
-        chosen = {"none": "the start model (no correction)", "physics": "the physics correction",
-                  "last_layer": "the last-layer correction"}.get(a["chosen"], a["chosen"])
-        why = "its predictions explained these pushes best, each predicted before learning from it"
-        click.echo(f"  a run would plan with {chosen}: {why}")
+    if "weight" in a:
+        click.echo(f"  a run would plan with the start model plus {a['weight']:.2f} of the physics correction: "
+                   "the probability that the correction is right, from how well each predicted these pushes "
+                   "before learning from them")
 
 
 def _open_memory(path, object_name, model_name, adapt, policy, inputs):

@@ -247,31 +247,37 @@ def test_adaptation_options_are_checked():
         AdaptOptions(window=0)
 
 
-def test_auto_chooses_the_model_whose_predictions_explain_the_pushes():
+def test_auto_weighs_the_correction_by_how_well_it_predicts_the_pushes():
     """auto compares the start model and the physics correction by the likelihood of the run's pushes,
-    each predicted before it is learned from: a push the start model predicted well speaks for it (the
-    correction, unsure of its parameters, predicts a wider distribution); a push turned far more than it
-    said speaks for the correction; once later pushes land where the start model says, auto goes back
-    to it and stays there."""
+    each predicted before it is learned from, and plans with the start model plus the correction's
+    posterior probability times its change: a push the start model predicted well speaks for it (the
+    correction, unsure of its parameters, predicts a wider distribution); a push turned far more than
+    it said speaks for the correction; later pushes that land where the start model says bring the
+    weight down push by push, and the model back towards the start model."""
     model = load_model("box_uniform")
     spec = load_object("box_uniform")
     f = spec.features(np.array([[0.3, 0.2, 0.05], [0.5, -0.2, 0.04], [0.1, 0.1, 0.06], [0.7, 0.0, 0.05],
-                                [0.9, 0.3, 0.03]]))
+                                [0.9, 0.3, 0.03], [0.2, -0.1, 0.05]]))
     as_predicted = OnlineAdapter(model)
-    assert as_predicted.update(f[0], model.predict(f[:1])[0]) is model and as_predicted.chosen == "none"
+    as_predicted.update(f[0], model.predict(f[:1])[0])
+    assert as_predicted.chosen == "none" and as_predicted.weight < 0.5
+    np.testing.assert_allclose(as_predicted.model.predict(f), model.predict(f), atol=1e-4)
     adapter = OnlineAdapter(model)
     y0 = model.predict(f[:1])[0] + (0.0, 0.0, 0.3)  # turned far more than the model says
     adapted = adapter.update(f[0], y0)
     scores = adapter.last_info["log_scores"]
-    assert adapter.chosen == "physics" and adapted is not model and scores["physics"] < scores["none"]
+    assert adapter.chosen == "physics" and adapter.weight > 0.5 and scores["physics"] < scores["none"]
     assert adapter.last_info["one_step_errors"]["none"] == adapter.last_info["one_step_errors"]["physics"]
-    assert not np.allclose(adapted.predict(f[1:2]), model.predict(f[1:2]))
-    chosen = []
+    full = adapter._candidates["physics"].model  # the whole correction
+    change = np.abs(full.predict(f[1:]) - model.predict(f[1:]))
+    assert change.max() > 0.01  # it turns these pushes by more than 0.01 rad
+    np.testing.assert_allclose(adapted.predict(f[1:]) - model.predict(f[1:]),
+                               adapter.weight * (full.predict(f[1:]) - model.predict(f[1:])), atol=2e-3)
+    weights = [adapter.weight]
     for k in range(1, len(f)):  # pushes as the start model predicts them: it was right after all
         adapter.update(f[k], model.predict(f[k:k + 1])[0])
-        chosen.append(adapter.chosen)
-    assert "none" in chosen[:2] and chosen[chosen.index("none"):] == ["none"] * (len(chosen) - chosen.index("none"))
-    assert adapter.model is model
+        weights.append(adapter.weight)
+    assert all(b < a for a, b in zip(weights, weights[1:])) and weights[2] < 0.5 and adapter.chosen == "none"
 
 
 def test_a_run_with_adaptation_gives_the_planner_its_model_back():
@@ -281,7 +287,7 @@ def test_a_run_with_adaptation_gives_the_planner_its_model_back():
     model = load_model("box_uniform")
     rec = simulate_run((0.15, 0.05, 0.6), (0, 0, 0), "box_corner", model, None, "kayser", "both", seed=0,
                        options=ExecutionOptions(adapt=True), success_tolerance=(0.05, math.radians(10)))
-    assert rec.success and rec.adaptation["method"] == "auto" and rec.adaptation["chosen"] in ("none", "physics")
+    assert rec.success and rec.adaptation["method"] == "auto" and 0.0 <= rec.adaptation["weight"] <= 1.0
     assert set(rec.adaptation["log_scores"]) == {"none", "physics"}  # last_layer is no candidate of auto
     assert rec.adaptation["updates"] == rec.num_pushes
     assert rec.to_dict()["adaptation"]["updates"] == rec.num_pushes

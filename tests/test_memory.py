@@ -1,6 +1,7 @@
 """An object's memory: the pushes of earlier runs, replayed into the next run's adaptation."""
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -215,17 +216,18 @@ def test_run_memory_keeps_a_failed_runs_pushes_and_claims_an_unlabelled_file(tmp
 
 
 def test_memory_command_says_which_model_a_run_would_plan_with(tmp_path):
-    """A push turned far more than the start model says: the command names the physics correction;
-    after pushes the start model predicts exactly, it names the start model."""
+    """A push turned far more than the start model says: the command says a run would plan with most
+    of the physics correction; after pushes the start model predicts exactly, with less than half."""
     spec, model = load_object("box_uniform"), load_model("box_uniform")
     f = spec.features(np.array([[0.3, 0.2, 0.05], [0.5, -0.2, 0.04], [0.1, 0.1, 0.06], [0.7, 0.0, 0.05]]))
     memory = ObjectMemory(spec, "box")
     memory.add(f[0], model.predict(f[:1])[0] + (0.0, 0.0, 0.3), 0)
     one = memory.save(tmp_path / "one.json")
     res = _run("memory", one)
-    assert res.exit_code == 0 and "the physics correction: its predictions explained these pushes best" in res.output, \
-        res.output
+    weight = re.search(r"start model plus ([0-9.]+) of the physics correction", res.output)
+    assert res.exit_code == 0 and weight and float(weight.group(1)) > 0.5, res.output
     for k in (1, 2, 3):
         memory.add(f[k], model.predict(f[k:k + 1])[0], 0)
     res = _run("memory", memory.save(tmp_path / "four.json"))
-    assert res.exit_code == 0 and "the start model (no correction): its predictions explained these pushes best" in res.output
+    later = re.search(r"start model plus ([0-9.]+) of the physics correction", res.output)
+    assert res.exit_code == 0 and later and float(later.group(1)) < 0.5, res.output
