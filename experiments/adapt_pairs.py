@@ -2,7 +2,7 @@
 
 Usage (from the repository root):
     python experiments/adapt_pairs.py BASELINE.json:METHOD OTHER.json:METHOD [--objects box_biased,box_corner]
-        [--baseline-object box_uniform] [--out experiments/results/adapt_pairs.json]
+        [--baseline-object box_uniform] [--from-index K] [--out experiments/results/adapt_pairs.json]
 
 Each side is a ``bench_adapt.py`` result and one of its methods (the same file may be named twice, with
 two methods). Runs are paired by object and query index: both results must come from the same
@@ -12,6 +12,8 @@ seeded goals whatever the method. With ``--baseline-object`` every object of the
 with that object's runs on the baseline side instead (the issue's "pushes no more than box_uniform's
 own": ``none`` on box_uniform against an adapting method on box_corner). Per object: the pushes and replans per run of each side, the mean
 difference (other minus baseline) with its standard error, and how many queries changed their pushes.
+``--from-index K`` (``bench_adapt.py --sequence`` results) keeps the runs at place K or later of their
+sequence on both sides, as ``adapt_targets.py --from-index`` does.
 """
 
 from __future__ import annotations
@@ -38,8 +40,9 @@ def query_options(command: str | None) -> dict:
     return {"seed": seed.group(1) if seed else "0", "scene": scene.group(1) if scene else None}
 
 
-def side(spec: str) -> tuple[str, str, dict, dict]:
-    """(file, method, {(object, seed): row}, its query options) of ``FILE.json:METHOD``."""
+def side(spec: str, from_index: int = 0) -> tuple[str, str, dict, dict]:
+    """(file, method, {(object, seed): row}, its query options) of ``FILE.json:METHOD``; only the runs at
+    place ``from_index`` or later of their ``--sequence``."""
     path, sep, method = spec.rpartition(":")
     if not sep or not path or not method:
         raise SystemExit(f"error: {spec!r} is not FILE.json:METHOD")
@@ -52,7 +55,8 @@ def side(spec: str) -> tuple[str, str, dict, dict]:
         raise SystemExit(f"error: cannot read {path}: {exc}") from None
     if not rows:
         raise SystemExit(f"error: {path} has no runs (is it a bench_adapt.py result?)")
-    runs = {(r["object"], r["seed"]): r for r in rows if r["method"] == method}
+    runs = {(r["object"], r["seed"]): r for r in rows
+            if r["method"] == method and r.get("sequence_index", 0) >= from_index}
     if not runs:
         methods = sorted({r["method"] for r in rows})
         raise SystemExit(f"error: {path} has no method {method!r} (it has {', '.join(methods)})")
@@ -85,9 +89,14 @@ def main():
     ap.add_argument("--objects", default=None, help="comma-separated; default: every object both sides ran")
     ap.add_argument("--baseline-object", default=None,
                     help="pair every object of the other side with this object's runs on the baseline side")
+    ap.add_argument("--from-index", type=int, default=0,
+                    help="only the runs at this place or later of their --sequence (with +memory: the runs that "
+                         "start from what that many earlier runs learned)")
     ap.add_argument("--out", default="experiments/results/adapt_pairs.json")
     args = ap.parse_args()
-    (fa, ma, a, qa), (fb, mb, b, qb) = side(args.baseline), side(args.other)
+    if args.from_index < 0:
+        raise SystemExit("error: --from-index must be at least 0")
+    (fa, ma, a, qa), (fb, mb, b, qb) = side(args.baseline, args.from_index), side(args.other, args.from_index)
     if (fa, ma) == (fb, mb):
         raise SystemExit("error: both sides are the same method of the same file")
     if qa and qb and qa != qb:
@@ -112,7 +121,8 @@ def main():
         print(f"  {o:15s} {e['pairs']:4d} pairs  pushes {p['baseline']:.2f} -> {p['other']:.2f} "
               f"({p['difference']:+.2f} ± {p['standard_error']:.2f})  replans {r['baseline']:.2f} -> {r['other']:.2f} "
               f"({r['difference']:+.2f} ± {r['standard_error']:.2f})  {e['queries_changed']} queries changed")
-    save(args.out, {"baseline": {"file": fa, "method": ma, "object": args.baseline_object}, "other": {"file": fb, "method": mb}, "objects": result})
+    save(args.out, {"baseline": {"file": fa, "method": ma, "object": args.baseline_object},
+                    "other": {"file": fb, "method": mb}, "from_index": args.from_index, "objects": result})
 
 
 if __name__ == "__main__":
