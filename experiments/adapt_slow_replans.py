@@ -7,7 +7,9 @@ Usage (from the repository root):
 Takes the ``--runs`` runs of ``--method`` on ``--object`` that spent the most time planning (box_uniform's
 network; seed and queries as ``bench_adapt.py --seed`` made them, read from the result's command), reruns
 each (the same run: planning is seeded) and records every plan call: its time, status and pushes, which
-correction the adaptation had chosen (``auto``: none, physics or last_layer) and its one-step errors so far,
+correction the adaptation had chosen (``auto``: none, physics or last_layer) and its one-step errors so far
+(``auto``'s scores: the sums of one-step SE(2) errors it chose by when this was made, its negative log
+predictive densities since it weighs the correction, 2026-12-17; then also the correction's weight),
 and the spread of the rotation the planning model predicts over 4000 random pushes (quantiles 5/50/95 %,
 the fraction turning clockwise by more than 0.1 rad), beside the same for box_com told the object's true
 centre of mass (a model that is about right).
@@ -74,7 +76,8 @@ def main():
 
     def logged_select(self, f, y):
         out = select(self, f, y)
-        state.update(chosen=self.chosen, scores={k: round(float(v), 4) for k, v in self._scores.items()})
+        state.update(chosen=self.chosen, scores={k: round(float(v), 4) for k, v in self._scores.items()},
+                     weight=getattr(self, "weight", None))
         return out
 
     plan = P.Planner.plan
@@ -84,6 +87,7 @@ def main():
         p = plan(self, start, goal, **kw)
         calls.append({"time_s": round(time.perf_counter() - t0, 3), "status": p.status, "pushes": p.num_pushes,
                       "chosen": state.get("chosen", "none"), "one_step_errors": state.get("scores"),
+                      "weight": state.get("weight"),
                       "rotation": rotation_spread(self.model, features)})
         return p
 

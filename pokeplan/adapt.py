@@ -38,11 +38,14 @@ to a file):
   learned from (out of sample). The start model predicts a Gaussian with the observation
   ``noise``; the correction the same noise plus its parameters' posterior covariance (the
   Gauss-Newton normal matrix's inverse) propagated through the physics model's Jacobian at the
-  push. For a linear Gaussian model this sum is the log marginal likelihood (evidence) of the
-  pushes, so the two sums give the posterior probability ``weight`` that the physics parameters
+  push. For a linear Gaussian model this sum is minus the log marginal likelihood (evidence) of
+  the pushes, so the two sums give the posterior probability ``weight`` that the physics parameters
   moved rather than the start model being right (even prior odds), and the run plans with the
   start model plus ``weight`` times the correction (Bayesian model averaging of the two
-  predictions; the output-layer correction is linear, so this costs nothing at planning). A first
+  predictions: the output-layer correction of a network is linear in the change, so this costs
+  nothing at planning; a physics-only model moves its parameters that fraction of the way, the
+  same to first order). The scores sum every push the adapter was given (a memory's replayed
+  ones too), the estimate uses the last ``window``. A first
   push the start model predicted within its noise speaks for it; a push far off speaks for the
   correction, whose uncertain parameters predict a wider distribution; pushes learned from later
   weigh by what the correction then knows. An adaptation that does not help (a footprint the
