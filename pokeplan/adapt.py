@@ -156,6 +156,7 @@ class OnlineAdapter:
                                   "adapts with method 'physics'")
         self.method = method
         self.model = model
+        self._noise = _noise_cov(self.options.noise)  # (3, 3) of an observed displacement
         self._features: list[np.ndarray] = []
         self._targets: list[np.ndarray] = []
         self.updates = 0
@@ -236,48 +237,37 @@ class OnlineAdapter:
         eta = self.initial.eta
         physics = self._candidates["physics"]
         models = {"none": self.initial, "physics": physics.model}
-        noise = _noise_cov(self.options.noise)
         for name, m in models.items():
             e = m.predict(f[None])[0] - y
             e[2] = se2.wrap_angle(e[2])
-            cov = noise if name == "none" else physics.predictive_cov(f)
+            cov = self._noise if name == "none" else physics.predictive_cov(f)
             self._scores[name] += 0.5 * float(e @ np.linalg.solve(cov, e)) + 0.5 * math.log(np.linalg.det(cov))
             self._errors[name] += math.hypot(e[0], e[1]) + eta * abs(float(e[2]))
         physics.update(f, y)
         log_odds = self._scores["none"] - self._scores["physics"]  # log P(physics | pushes) / P(none | pushes)
         self.weight = 1.0 / (1.0 + math.exp(-min(max(log_odds, -50.0), 50.0)))
         self.chosen = "physics" if self.weight >= 0.5 else "none"
-        self.model = self.initial if self.weight < MIN_WEIGHT else physics.corrected(self.weight)
+        self.model = (self.initial if self.weight < MIN_WEIGHT else
+                      physics._corrected(physics._theta_model, self.weight))  # linear in the weight
         self.last_info = {"chosen": self.chosen, "weight": round(self.weight, 6),
                           "log_scores": {k: round(float(v), 4) for k, v in self._scores.items()},
                           "one_step_errors": {k: round(float(v), 6) for k, v in self._errors.items()},
                           **physics.last_info}
         return self.model
 
-    def corrected(self, weight: float = 1.0):
-        """The start model with ``weight`` (0..1) times the physics adaptation's current change:
-        the output-layer corrections scale linearly (a physics-only model moves its parameters
-        that fraction of the way)."""
-        if self.method != "physics":
-            raise InvalidArgument("corrected(weight) is the physics adaptation's")
-        if weight == 1.0:
-            return self.model
-        return self._corrected(self._theta_model, weight)
-
     def predictive_cov(self, features) -> np.ndarray:
         """(3, 3) covariance of the physics adaptation's prediction of one push (features (5,)): the
         observation noise plus the parameters' posterior covariance (Gauss-Newton, linearised at the
         current estimate) propagated through the physics model's Jacobian at that push."""
         J = _jacobian(self._theta_model, np.asarray(features, float).reshape(1, 5))[0]  # (3, 4)
-        return _noise_cov(self.options.noise) + J @ self._posterior_cov @ J.T
+        return self._noise + J @ self._posterior_cov @ J.T
 
     def _physics(self, F, Y):
         base = self.initial
         phys0 = self._physics0
         # the start model's prediction minus its physics part: the physics change adds to it
         rest = base.predict(F) - phys0.predict(F)
-        n_t, n_a = self.options.noise
-        w = np.array([1 / n_t ** 2, 1 / n_t ** 2, 1 / n_a ** 2])
+        w = 1 / np.diag(self._noise)
         p_inv = np.diag(1.0 / np.asarray(self.options.prior_sigma) ** 2)
         theta0 = phys0.params
         theta, model = self._theta, self._theta_model
@@ -322,9 +312,8 @@ class OnlineAdapter:
         err = Y - base.predict(F)
         err[:, 2] = se2.wrap_angle(err[:, 2])
         s_t, s_a = self.options.correction_scale
-        n_t, n_a = self.options.noise
         scale = np.array([s_t, s_t, s_a])
-        noise = np.array([n_t, n_t, n_a])
+        noise2 = np.diag(self._noise)
 
         def corrected(net, e):
             h = np.column_stack([net.hidden_features(F), np.ones(len(F))])  # (n, H + 1)
@@ -332,7 +321,7 @@ class OnlineAdapter:
             tau2 = scale ** 2 / max(float(np.mean(np.diag(gram))), 1e-12)  # prior std of g(x) is `scale`
             dw = np.empty((h.shape[1], 3))
             for j in range(3):
-                alpha = np.linalg.solve(tau2[j] * gram + noise[j] ** 2 * np.eye(len(F)), e[:, j])
+                alpha = np.linalg.solve(tau2[j] * gram + noise2[j] * np.eye(len(F)), e[:, j])
                 dw[:, j] = tau2[j] * (h.T @ alpha)
             return net.with_output_correction(dw[:-1], dw[-1])
 
