@@ -4,6 +4,8 @@ Usage (from the repository root):
     python experiments/first_push_choice.py [--trials 100] [--seed 16] [--workers 2]
         [--objects box_uniform,box_biased,box_corner] [--arms base,seeds_centre,seeds_prior,centres_prior]
         [--out experiments/results/first_push_choice.json]
+    python experiments/first_push_choice.py --summarise experiments/results/first_push_choice.json --against seeds_centre \
+        --out experiments/results/first_push_choice_vs_seeds_centre.json
 
 With box_com a run's first push is planned before anything is known of the centre of mass; on
 box_corner that push costs about 0.4 pushes per run (``bench_adapt.py``'s ``oracle1`` against
@@ -27,7 +29,8 @@ The value of a pose is the continuous lower bound ``max(d / T, r / W)`` on the p
 ``d`` and ``r`` the distance and turn to the goal beyond the planner's tolerances and ``T``, ``W``
 box_com's largest translation and turn in one push (:class:`pokeplan.bounds.PushReach`). The JSON
 gives, per object and arm, the pushes and replans per run and their paired difference from ``base``
-with its standard error, and how often the arm chose a push other than ``base``'s.
+with its standard error, and how often the arm chose a push other than ``base``'s. ``--summarise FILE``
+pairs the runs of a result again, against the arm ``--against`` instead of ``base``, without running.
 """
 
 from __future__ import annotations
@@ -106,24 +109,33 @@ def run_one(job) -> dict:
             "replans": rec.num_replans, "other_than_base_candidate": best != 0}
 
 
-def summarise(rows, objects, arms) -> dict:
+def summarise(rows, objects, arms, against: str = "base") -> dict:
+    """Per object and arm: pushes and replans per run and, for the arms other than ``against``, their
+    difference from it paired by query, with its standard error."""
     out = {}
     for o in objects:
-        base = {r["seed"]: r for r in rows if r["object"] == o and r["arm"] == "base"}
+        base = {r["seed"]: r for r in rows if r["object"] == o and r["arm"] == against}
         for arm in arms:
             mine = {r["seed"]: r for r in rows if r["object"] == o and r["arm"] == arm}
             ks = sorted(set(base) & set(mine))
             cell = {"runs": len(ks), "success_pct": 100.0 * np.mean([mine[k]["success"] for k in ks]),
                     "pushes_per_run": float(np.mean([mine[k]["pushes"] for k in ks])),
                     "replans_per_run": float(np.mean([mine[k]["replans"] for k in ks]))}
-            if arm != "base":
+            if arm != against:
                 for key in ("pushes", "replans"):
                     d = np.array([mine[k][key] - base[k][key] for k in ks], float)
-                    cell[f"{key}_minus_base"] = {"mean": float(d.mean()),
+                    cell[f"{key}_minus_{against}"] = {"mean": float(d.mean()),
                                                  "standard_error": float(d.std(ddof=1) / math.sqrt(len(d)))}
                 cell["other_than_base_pct"] = 100.0 * np.mean([mine[k]["other_than_base_candidate"] for k in ks])
             out[f"{o}|{arm}"] = cell
     return out
+
+
+def report(summary: dict, against: str = "base") -> None:
+    for k, v in summary.items():
+        d = v.get(f"pushes_minus_{against}")
+        print(f"{k:28s} pushes {v['pushes_per_run']:.2f}  replans {v['replans_per_run']:.2f}"
+              + (f"  vs {against} {d['mean']:+.2f} ± {d['standard_error']:.2f}" if d else ""))
 
 
 def main():
@@ -134,7 +146,21 @@ def main():
     ap.add_argument("--objects", default="box_uniform,box_biased,box_corner")
     ap.add_argument("--arms", default=",".join(ARMS))
     ap.add_argument("--out", default="experiments/results/first_push_choice.json")
+    ap.add_argument("--summarise", default=None, help="a result of this script: pair its runs again, without running")
+    ap.add_argument("--against", default="base", help="with --summarise: the arm the others are paired with")
     args = ap.parse_args()
+    if args.summarise:
+        from _results import load_results
+
+        rows = load_results(args.summarise)["rows"]
+        objects = list(dict.fromkeys(r["object"] for r in rows))
+        arms = list(dict.fromkeys(r["arm"] for r in rows))
+        if args.against not in arms:
+            raise SystemExit(f"--against: {args.summarise} has no arm {args.against!r} ({', '.join(arms)})")
+        summary = summarise(rows, objects, arms, args.against)
+        report(summary, args.against)
+        save(args.out, {"source": args.summarise, "against": args.against, "summary": summary})
+        return
     arms = args.arms.split(",")
     if "base" not in arms or any(a not in ARMS for a in arms):
         raise SystemExit(f"--arms must include base and be among {', '.join(ARMS)}")
@@ -162,10 +188,7 @@ def main():
     with one_blas_thread_per_worker(), mp.get_context("spawn").Pool(args.workers) as pool:
         rows = pool.map(run_one, jobs, chunksize=1)
     summary = summarise(rows, objects, arms)
-    for k, v in summary.items():
-        d = v.get("pushes_minus_base")
-        print(f"{k:28s} pushes {v['pushes_per_run']:.2f}  replans {v['replans_per_run']:.2f}"
-              + (f"  vs base {d['mean']:+.2f} ± {d['standard_error']:.2f}" if d else ""))
+    report(summary)
     save(args.out, {"reach": {"translation_m": reach[0], "rotation_rad": reach[1]}, "summary": summary, "rows": rows})
 
 
