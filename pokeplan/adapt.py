@@ -191,15 +191,28 @@ class OnlineAdapter:
         """Learn from pushes made before this run, as if they had just been executed: features (n, 5)
         ⟨x_p, y_p, α_p, β_p, d_p⟩ and observed displacements (n, 3) (object frame before each push:
         m, m, rad), oldest first (e.g. an :class:`pokeplan.memory.ObjectMemory`'s). Only the last
-        ``window`` are used; non-finite rows are skipped, as in :meth:`update`. Returns the adapted model."""
+        ``window`` are used; non-finite rows are skipped, as in :meth:`update`. The result is that of
+        learning them one by one; ``latent`` computes its posterior once, over the window, since it
+        depends on the window's pushes only. Returns the adapted model."""
         F, Y = np.asarray(features, float), np.asarray(displacements, float)
         if F.ndim != 2 or F.shape[1] != 5 or Y.ndim != 2 or Y.shape[1] != 3:
             raise InvalidArgument(f"replay needs features (n, 5) and displacements (n, 3), got {F.shape} and {Y.shape}")
         if len(F) != len(Y):
             raise InvalidArgument(f"replay needs as many displacements as pushes, got {len(Y)} and {len(F)}")
         before = self.updates
-        for f, y in zip(F[-self.options.window:], Y[-self.options.window:]):
-            self.update(f, y)
+        w = self.options.window
+        F, Y = F[-w:], Y[-w:]
+        if self.method == "latent":  # the posterior depends on the window's pushes only: one, not one per push
+            ok = np.all(np.isfinite(F), axis=1) & np.all(np.isfinite(Y), axis=1)
+            if ok.any():
+                self._features.extend(F[ok])
+                self._targets.extend(Y[ok])
+                del self._features[:-w], self._targets[:-w]
+                self.updates += int(ok.sum())
+                self.model = self._latent(np.array(self._features), np.array(self._targets))
+        else:  # the physics estimate and auto's scores follow the pushes one by one
+            for f, y in zip(F, Y):
+                self.update(f, y)
         self.replayed += self.updates - before
         return self.model
 
