@@ -88,9 +88,10 @@ def run_one(job) -> dict:
             cands.append(np.asarray(p.controls[0], float))
     feats = mspec.features(np.array(cands))
     scored = centres if arm in ("seeds_prior", "centres_prior") else centres[:1]
+    models = [cm.at(c) for c in scored]
     start_pose = np.asarray(start, float)[None]
-    scores = [np.mean([progress_value(se2.compose(start_pose, cm.at(c).predict(feats[k:k + 1]))[0], goal, reach, pt)
-                       for c in scored]) for k in range(len(cands))]
+    scores = [np.mean([progress_value(se2.compose(start_pose, m.predict(feats[k:k + 1]))[0], goal, reach, pt)
+                       for m in models]) for k in range(len(cands))]
     best = int(np.argmin(scores))
     w = load_factory(None)(spec, None, seed, False)
     try:

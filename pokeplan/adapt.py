@@ -205,11 +205,7 @@ class OnlineAdapter:
         if self.method == "latent":  # the posterior depends on the window's pushes only: one, not one per push
             ok = np.all(np.isfinite(F), axis=1) & np.all(np.isfinite(Y), axis=1)
             if ok.any():
-                self._features.extend(F[ok])
-                self._targets.extend(Y[ok])
-                del self._features[:-w], self._targets[:-w]
-                self.updates += int(ok.sum())
-                self.model = self._latent(np.array(self._features), np.array(self._targets))
+                self.model = self._latent(*self._remember(F[ok], Y[ok]))
         else:  # the physics estimate and auto's scores follow the pushes one by one
             for f, y in zip(F, Y):
                 self.update(f, y)
@@ -222,17 +218,21 @@ class OnlineAdapter:
         y = np.asarray(displacement, float).reshape(3)
         if not (np.all(np.isfinite(f)) and np.all(np.isfinite(y))):
             return self.model  # a lost track gives no information
-        self.updates += 1
         if self.method == "auto":
+            self.updates += 1
             return self._select(f, y)
-        self._features.append(f)
-        self._targets.append(y)
+        step = {"latent": self._latent, "physics": self._physics, "last_layer": self._last_layer}[self.method]
+        self.model = step(*self._remember(f[None], y[None]))
+        return self.model
+
+    def _remember(self, F, Y) -> tuple[np.ndarray, np.ndarray]:
+        """Add finite pushes F (n, 5), Y (n, 3) to the window (counted as updates); the window's arrays."""
+        self.updates += len(F)
+        self._features.extend(F)
+        self._targets.extend(Y)
         w = self.options.window
         del self._features[:-w], self._targets[:-w]
-        F, Y = np.array(self._features), np.array(self._targets)
-        step = {"latent": self._latent, "physics": self._physics, "last_layer": self._last_layer}[self.method]
-        self.model = step(F, Y)
-        return self.model
+        return np.array(self._features), np.array(self._targets)
 
     def _latent(self, F, Y):
         from .conditioned import com_posterior
