@@ -2,14 +2,17 @@
 
 Usage (from the repository root; about 15 minutes on 2 cores with the defaults):
     python experiments/train_com_model.py [--base box_uniform] [--name box_com] [--centres 8x6]
-        [--samples-per-centre 1250] [--range 0.6] [--hidden 64x64,128x128,100x100x100] [--seed 0] [--data-dir data/box_com] [--models-dir models]
+        [--samples-per-centre 1250] [--range 0.6] [--hidden 64x64,128x128,100x100x100] [--ema-decay 0.999]
+        [--weight-decay 0]
+        [--seed 0] [--data-dir data/box_com] [--models-dir models]
 
 The object ``--base`` is explored in PyBullet with its centre of mass moved to each of the
 ``--centres`` points (a stratified random grid over ``±range`` of the footprint's half extents in x
 and y: one uniform point per cell, seeded), ``--samples-per-centre`` pushes each (2 workers), one
 dataset per centre in ``--data-dir`` (reused if it holds enough). One network is then trained on
 all of them with the centre of mass as two more inputs
-(:func:`pokeplan.conditioned.fit_conditioned`, the base model's training settings) for each
+(:func:`pokeplan.conditioned.fit_conditioned`, the base model's training settings with a moving
+average of the weights, ``--ema-decay``, and without its weight decay, ``--weight-decay``) for each
 architecture in ``--hidden``, two at a time; the smallest one whose validation loss is within 1 % of
 the lowest ships (the planner evaluates it thousands of times per plan). Its
 held-out error is scored on the test split of every centre's pushes, and the same pushes with the
@@ -43,7 +46,7 @@ def training_centres(spec, nx: int, ny: int, frac: float, seed: int) -> np.ndarr
     return (2.0 * u - 1.0) * half
 
 
-def readme_rows(name: str, model, base_metrics, base: str) -> str:
+def readme_rows(name: str, model, base_metrics, base: str, own_wd: float) -> str:
     """The models/README.md section of the conditioned model, from its metadata."""
     m, cfg, r = model.meta, model.config, model.com_range
 
@@ -51,12 +54,14 @@ def readme_rows(name: str, model, base_metrics, base: str) -> str:
         return (f"| {label} | {d['translation_error_m'] * 1000:.2f} | {d['angle_error_rad']:.4f} | "
                 f"{d['se2_error']:.4f} |")
 
+    averaged = (f", a moving average of the weights (decay {cfg.ema_decay:g} per step)" if cfg.ema_decay else "") + \
+        (f", weight decay {cfg.weight_decay:g}" if cfg.weight_decay != own_wd else "")
     return "\n".join([
         f"### {name}", "",
         f"`{name}.safetensors`: a network of the push and the centre of mass ({'x'.join(map(str, cfg.hidden))} "
         f"{cfg.activation}, the smallest within 1 % of the lowest validation loss of "
         f"{', '.join('x'.join(map(str, c['hidden'])) for c in m.get('candidates', [])) or 'one'}; {base}'s "
-        f"training settings), trained on {m['num_samples']} pushes of {base} with its "
+        f"training settings{averaged}), trained on {m['num_samples']} pushes of {base} with its "
         f"centre of mass at {m['num_centres']} points over x {r[0, 0] * 100:+.2f}..{r[0, 1] * 100:+.2f} cm, "
         f"y {r[1, 0] * 100:+.2f}..{r[1, 1] * 100:+.2f} cm (split {m['split']['train']}/{m['split']['validation']}/"
         f"{m['split']['test']} over all of them, seed {m['split']['seed']}); made by `{m['made_by']}`. "
@@ -101,6 +106,12 @@ def main():
     ap.add_argument("--hidden", default="64x64,128x128,100x100x100",
                     help="architectures to train (comma-separated); the smallest within 1 %% of the lowest "
                          "validation loss ships")
+    ap.add_argument("--ema-decay", type=float, default=0.999,
+                    help="train with a moving average of the weights, this decay per step (ModelConfig.ema_decay; "
+                         "0: the base model's weights as trained)")
+    ap.add_argument("--weight-decay", type=float, default=0.0,
+                    help="Adam's weight decay (the base model's was found by its search for a network without an "
+                         "average of the weights; with the average, none validates better)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--data-dir", default="data/box_com")
     ap.add_argument("--models-dir", default="models")
@@ -114,8 +125,10 @@ def main():
         nx, ny = (int(s) for s in args.centres.split("x"))
     except ValueError:
         raise SystemExit(f"--centres must be NXxNY, got {args.centres!r}") from None
-    if not (nx >= 1 and ny >= 1 and 0.0 < args.range < 1.0 and args.samples_per_centre >= 20):
-        raise SystemExit("--centres needs positive counts, --range lies in (0, 1), --samples-per-centre >= 20")
+    if not (nx >= 1 and ny >= 1 and 0.0 < args.range < 1.0 and args.samples_per_centre >= 20
+            and 0.0 <= args.ema_decay < 1.0 and 0.0 <= args.weight_decay <= 1.0):
+        raise SystemExit("--centres needs positive counts, --range lies in (0, 1), --samples-per-centre >= 20, "
+                         "--ema-decay lies in [0, 1), --weight-decay in [0, 1]")
     try:
         hidden = [tuple(int(w) for w in h.split("x")) for h in args.hidden.split(",")]
     except ValueError:
@@ -138,7 +151,8 @@ def main():
         coms.append(np.tile(c, (len(feats[-1]), 1)))
     f, com, d = np.concatenate(feats), np.concatenate(coms), np.concatenate(disp)
     own = load_model(args.base)
-    configs = [dataclasses.replace(own.config, hidden=h) for h in hidden]
+    configs = [dataclasses.replace(own.config, hidden=h, ema_decay=args.ema_decay, weight_decay=args.weight_decay)
+               for h in hidden]
     jobs = [(f, com, d, c, args.seed, base.to_dict()) for c in configs]
     with mp.get_context("spawn").Pool(min(2, len(jobs))) as pool:  # one torch thread each
         fits = pool.map(_fit, jobs)
@@ -153,7 +167,9 @@ def main():
     model = result.model
     model.meta["made_by"] = (f"python experiments/train_com_model.py --base {args.base} --name {args.name} "
                              f"--centres {args.centres} --samples-per-centre {args.samples_per_centre} "
-                             f"--range {args.range} --hidden {args.hidden} --seed {args.seed}")
+                             f"--range {args.range} --hidden {args.hidden} --ema-decay {args.ema_decay} "
+                             f"--weight-decay {args.weight_decay} "
+                             f"--seed {args.seed}")
     model.meta["candidates"] = [{"hidden": list(c.hidden), "best_validation_loss": r.best_validation_loss,
                                  "test_metrics": r.test.to_dict()} for c, r in zip(configs, fits)]
     model.meta["dataset"] = str(data_dir)
@@ -163,9 +179,10 @@ def main():
 
     base_metrics = Metrics.of(own.predict(f[te]), d[te], own.eta)
     model.meta["base_model_test_metrics"] = base_metrics.to_dict()
+    Path(args.models_dir).mkdir(parents=True, exist_ok=True)
     out = model.save(Path(args.models_dir) / f"{args.name}.safetensors")
     print(f"test: conditioned {result.test}; {args.base}'s own model on the same pushes {base_metrics}", flush=True)
-    rows = readme_rows(args.name, model, base_metrics, args.base)
+    rows = readme_rows(args.name, model, base_metrics, args.base, own.config.weight_decay)
     rows_path = Path(__file__).resolve().parent / "results" / args.name / "README_rows.md"
     rows_path.parent.mkdir(parents=True, exist_ok=True)
     rows_path.write_text(rows)

@@ -412,6 +412,8 @@ def _metrics_table(rows: dict) -> str:
 @click.option("--lr", "learning_rate", default=1e-3, show_default=True, type=float, help="Adam learning rate.")
 @click.option("--weight-decay", default=0.0, show_default=True, type=float)
 @click.option("--batch-size", default=64, show_default=True, type=int)
+@click.option("--ema-decay", default=0.0, show_default=True, type=float,
+              help="Keep a moving average of the weights (e.g. 0.999 per step) and use it; 0: none.")
 @click.option("--search", "n_trials", default=0, type=int, help="Run N hyperopt TPE trials first.")
 @click.option("--seed", default=0, show_default=True, type=int, help="Split, initialisation and search seed.")
 @click.option("--plot", type=click.Path(dir_okay=False), default=None, help="Learning curves and predictions PNG.")
@@ -428,7 +430,8 @@ def _metrics_table(rows: dict) -> str:
 @click.option("--workers", default=None, type=int,
               help="With --search: trials at a time [default: 1 local, every cluster CPU on ray].")
 @_backend_option
-def fit(data, out, max_epochs, patience, hidden, activation, eta, learning_rate, weight_decay, batch_size, n_trials,
+def fit(data, out, max_epochs, patience, hidden, activation, eta, learning_rate, weight_decay, batch_size, ema_decay,
+        n_trials,
         seed, plot, kind, members, symmetric, as_json, workers, backend, address):
     """Train a forward model on an exploration dataset."""
     from tqdm import tqdm
@@ -441,7 +444,7 @@ def fit(data, out, max_epochs, patience, hidden, activation, eta, learning_rate,
         check_plot_path(plot, (data, out), "--plot")
     config = fm.ModelConfig(hidden=_parse_hidden(hidden), activation=activation, eta=eta, learning_rate=learning_rate,
                             weight_decay=weight_decay, batch_size=batch_size, max_epochs=max_epochs,
-                            patience=patience).check_trainable()
+                            patience=patience, ema_decay=ema_decay).check_trainable()
     spec, a, ids = _load_training_data(data)
     fm.check_training_data(a["features"], a["displacement"], ids)
     quiet = as_json or None

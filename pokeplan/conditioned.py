@@ -19,7 +19,7 @@ trained range, and independent Gaussian errors per component, evaluated on a gri
 Their standard deviations are the file's noise model (:meth:`ConditionedModel.push_noise`): a
 line in the push distance fitted to the validation split's errors (a 2 cm push errs by about 2 mm,
 a 7 cm push by 6 mm), times a scale per component fitted on the pushes of planned runs
-(``experiments/com_noise.py``; 1.03-1.15 for box_com). Older files without one use the mean
+(``experiments/com_noise.py``; 1.20-1.36 for box_com). Older files without one use the mean
 held-out errors (for a Gaussian, the mean absolute error of one component is sigma * sqrt(2 / pi),
 the mean length of a 2-D error sigma * sqrt(pi / 2)). It returns the posterior mean and covariance; the online adaptation
 (:mod:`pokeplan.adapt`, method ``latent``) plans with the network at the posterior mean. One

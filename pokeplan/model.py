@@ -114,6 +114,12 @@ class ModelConfig:
     batch_size: int = 64
     max_epochs: int = 800
     patience: int = 60  # epochs without validation improvement before stopping
+    # an exponential moving average of the weights, updated after every optimiser step with this decay
+    # (0: none, the trained weights themselves); validation, early stopping and the returned network use
+    # the average. 0.999 averages over about 1000 steps: it removes most of the jitter a constant
+    # learning rate leaves in the weights (box_com's 64 x 64: 4.26 -> 3.74 mm / 0.050 -> 0.045 rad on its
+    # test split, experiments/results/train_box_com_plain.json and train_box_com_64.json)
+    ema_decay: float = 0.0
 
     def __post_init__(self):
         hidden = self.hidden
@@ -129,7 +135,8 @@ class ModelConfig:
         number(self.weight_decay, "weight_decay", 0.0)
         for key in ("batch_size", "max_epochs", "patience"):
             integer(getattr(self, key), key, 1)
-        for key in ("eta", "learning_rate", "weight_decay"):
+        number(self.ema_decay, "ema_decay", 0.0, 1.0, high_open=True)
+        for key in ("eta", "learning_rate", "weight_decay", "ema_decay"):
             object.__setattr__(self, key, float(getattr(self, key)))
         object.__setattr__(self, "hidden", hidden)
 
@@ -633,7 +640,8 @@ class FitResult:
 
 def _train_network(x_tr, y_tr, x_va, y_va, out_mean, out_scale, config: ModelConfig, seed: int,
                    progress: Callable[[int, float, float], None] | None):
-    """Adam on standardised data; returns weights of the best-validation epoch and the curves."""
+    """Adam on standardised data; returns weights of the best-validation epoch (of their moving
+    average with ``config.ema_decay``) and the curves."""
     import torch
 
     torch.manual_seed(seed)
@@ -645,6 +653,12 @@ def _train_network(x_tr, y_tr, x_va, y_va, out_mean, out_scale, config: ModelCon
     layers.append(torch.nn.Linear(width, 3))
     net = torch.nn.Sequential(*layers)  # float32
     opt = torch.optim.Adam(net.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
+    judged = net  # the network validated, kept and returned: the trained one or its average
+    if config.ema_decay > 0.0:
+        from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
+
+        average = AveragedModel(net, multi_avg_fn=get_ema_multi_avg_fn(config.ema_decay))
+        judged = average.module
     def t32(a):
         return torch.as_tensor(np.asarray(a, dtype=np.float32))
 
@@ -664,10 +678,12 @@ def _train_network(x_tr, y_tr, x_va, y_va, out_mean, out_scale, config: ModelCon
             opt.zero_grad()
             loss.backward()
             opt.step()
+            if judged is not net:
+                average.update_parameters(net)
             total += loss.item() * len(idx)
         net.eval()
         with torch.no_grad():
-            val = float(se2_loss_torch(net(xv) * scale + mean, yv, config.eta))
+            val = float(se2_loss_torch(judged(xv) * scale + mean, yv, config.eta))
         if not (math.isfinite(total) and math.isfinite(val)):
             raise ModelError(f"training diverged at epoch {epoch + 1} (loss {total / n:g}, validation {val:g}); "
                              f"lower learning_rate (now {config.learning_rate:g})")
@@ -675,7 +691,7 @@ def _train_network(x_tr, y_tr, x_va, y_va, out_mean, out_scale, config: ModelCon
         val_curve.append(val)
         if val < best - 1e-9:
             best, best_epoch = val, epoch
-            best_state = [p.detach().clone() for p in net.parameters()]
+            best_state = [p.detach().clone() for p in judged.parameters()]
         if progress is not None:
             progress(epoch, total / n, val)
         if epoch - best_epoch >= config.patience:

@@ -102,6 +102,29 @@ def test_fit_is_deterministic(explored):
     assert np.array_equal(r1.model.predict(a["features"]), r2.model.predict(a["features"]))
 
 
+def test_a_moving_average_of_the_weights_is_what_training_validates_and_keeps(explored, tmp_path):
+    """With ``ema_decay`` the network validated each epoch, kept and returned is the weights'
+    moving average: the returned model's loss on the validation split is the curve's best, the
+    curve is not the trained weights' curve, and the setting travels in the file."""
+    import torch
+
+    from pokeplan.model import split_indices
+
+    _, spec, a = explored
+    f, y = a["features"], a["displacement"]
+    plain = fit(f, y, ModelConfig(max_epochs=40, patience=40), seed=2)
+    avg = fit(f, y, ModelConfig(max_epochs=40, patience=40, ema_decay=0.9), seed=2)
+    assert avg.val_loss != plain.val_loss
+    _, va, _ = split_indices(len(f), 2)
+    for r in (plain, avg):
+        kept = float(se2_loss_torch(torch.as_tensor(r.model.predict(f[va])), torch.as_tensor(y[va]), 0.5))
+        assert kept == pytest.approx(r.best_val_loss, rel=1e-4)
+    back = load_model(avg.model.save(tmp_path / "ema.safetensors"))
+    assert back.config.ema_decay == 0.9 and back.config == avg.model.config
+    with pytest.raises(InvalidArgument, match="ema_decay"):
+        ModelConfig(ema_decay=1.0)
+
+
 def test_search_picks_the_best_trial_by_validation(explored):
     _, spec, a = explored
     base = ModelConfig(max_epochs=12, patience=5)
