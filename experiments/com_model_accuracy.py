@@ -10,7 +10,8 @@ drawn as ``bench_adapt.py --fresh-centres N --seed FRESH_SEED`` draws them) is e
 ``--samples`` fresh random pushes (seed ``--seed``, into ``data/correction_limit/OBJECT_sSEED.sqlite``,
 reused when it exists: the files of ``physics_correction_limit.py``). Every model (a conditioned model
 file or name, e.g. ``old=data/box_com_old.safetensors,new=box_com``) predicts them told the object's
-true centre of mass. Per object and model: the mean translation error (mm) and angle error (rad);
+true centre of mass (or, outside its trained range, the nearest centre in it; the row's
+``clipped_for`` names those models). Per object and model: the mean translation error (mm) and angle error (rad);
 per object, each model against the first, paired push by push: the mean difference ± its standard
 error. The centres are not training centres of box_com (random points), so this scores how the
 model interpolates between and near the edge of its training centres.
@@ -59,19 +60,23 @@ def main():
     from pokeplan.model import load_model
     from pokeplan.objects import load_object
 
+    pairs = [p.split("=", 1) for p in args.models.split(",")]
+    if not all(len(p) == 2 and p[0] and p[1] for p in pairs):
+        raise SystemExit(f"--models must be NAME=MODEL pairs, got {args.models!r}")
+    if len({k for k, _ in pairs}) != len(pairs):
+        raise SystemExit("--models: every NAME must be different")
+    if args.samples < 10 or args.fresh_centres < 0 or args.seed < 0 or args.fresh_seed < 0:
+        raise SystemExit("--samples must be at least 10, --fresh-centres, --seed and --fresh-seed at least 0")
     try:
-        pairs = [p.split("=", 1) for p in args.models.split(",")]
         models = {k: load_model(v) for k, v in pairs}
-    except ValueError:
-        raise SystemExit(f"--models must be NAME=MODEL pairs, got {args.models!r}") from None
+        objects = [load_object(n) for n in args.objects.split(",") if n] + fresh_boxes(args.fresh_centres,
+                                                                                        args.fresh_seed)
     except PokeplanError as e:
-        raise SystemExit(f"--models: {e}") from None
+        raise SystemExit(f"error: {e}") from None
     if not all(isinstance(m, ConditionedModel) for m in models.values()):
         raise SystemExit("--models must all be conditioned models (e.g. box_com)")
-    if args.samples < 10 or args.fresh_centres < 0:
-        raise SystemExit("--samples must be at least 10 and --fresh-centres at least 0")
-    objects = [load_object(n) for n in args.objects.split(",") if n] + fresh_boxes(args.fresh_centres,
-                                                                                    args.fresh_seed)
+    if not objects:
+        raise SystemExit("no objects: give --objects or --fresh-centres")
     names = list(models)
     out, per_model = {}, {k: ([], []) for k in names}
     for spec in objects:
@@ -79,9 +84,12 @@ def main():
         if spec.name.startswith("box_fresh"):  # a fresh box's file names its draw too
             path = path.with_name(f"{spec.name}_f{args.fresh_seed}_s{args.seed}.sqlite")
         path.parent.mkdir(parents=True, exist_ok=True)
-        explore(spec, args.samples, path, seed=args.seed, workers=2)
-        with Dataset.open(path) as ds:
-            a = ds.arrays()
+        try:
+            explore(spec, args.samples, path, seed=args.seed, workers=2)
+            with Dataset.open(path) as ds:
+                a = ds.arrays()
+        except PokeplanError as e:
+            raise SystemExit(f"error: {spec.name}: {e}") from None
         f, y = a["features"][: args.samples], a["displacement"][: args.samples]
         com = np.asarray(spec.com_offset, float)
         row = {"centre_of_mass_m": [round(float(v), 5) for v in com], "samples": int(len(f)), "errors": {},
@@ -89,6 +97,8 @@ def main():
         errs = {}
         for k, m in models.items():
             c = np.clip(com, m.com_range[:, 0], m.com_range[:, 1])  # a centre outside the range: its nearest point
+            if np.any(c != com):
+                row.setdefault("clipped_for", []).append(k)
             t, g = push_errors(m.at(c).predict(f), y)
             errs[k] = (t, g)
             per_model[k][0].append(t)

@@ -153,8 +153,12 @@ class ModelConfig:
         return self
 
     def to_dict(self) -> dict:
+        """The settings as JSON; ``ema_decay`` only when set, so a file trained without it reads as
+        before in versions that do not know it."""
         d = asdict(self)
         d["hidden"] = list(self.hidden)
+        if not d["ema_decay"]:
+            del d["ema_decay"]
         return d
 
 
@@ -641,7 +645,8 @@ class FitResult:
 def _train_network(x_tr, y_tr, x_va, y_va, out_mean, out_scale, config: ModelConfig, seed: int,
                    progress: Callable[[int, float, float], None] | None):
     """Adam on standardised data; returns weights of the best-validation epoch (of their moving
-    average with ``config.ema_decay``) and the curves."""
+    average with ``config.ema_decay``) and the curves (training loss of the weights as trained,
+    validation loss of the network kept: the average, when there is one)."""
     import torch
 
     torch.manual_seed(seed)
@@ -682,6 +687,7 @@ def _train_network(x_tr, y_tr, x_va, y_va, out_mean, out_scale, config: ModelCon
                 average.update_parameters(net)
             total += loss.item() * len(idx)
         net.eval()
+        judged.eval()
         with torch.no_grad():
             val = float(se2_loss_torch(judged(xv) * scale + mean, yv, config.eta))
         if not (math.isfinite(total) and math.isfinite(val)):

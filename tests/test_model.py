@@ -121,6 +121,7 @@ def test_a_moving_average_of_the_weights_is_what_training_validates_and_keeps(ex
         assert kept == pytest.approx(r.best_val_loss, rel=1e-4)
     back = load_model(avg.model.save(tmp_path / "ema.safetensors"))
     assert back.config.ema_decay == 0.9 and back.config == avg.model.config
+    assert "ema_decay" not in plain.model.config.to_dict()  # files without it read as before in older versions
     with pytest.raises(InvalidArgument, match="ema_decay"):
         ModelConfig(ema_decay=1.0)
 
