@@ -30,14 +30,6 @@ from _results import save  # noqa: E402
 from bench_adapt import fresh_boxes  # noqa: E402
 
 
-def push_errors(pred, y) -> tuple[np.ndarray, np.ndarray]:
-    """Per push: translation error (m) and absolute angle error (rad)."""
-    from pokeplan import se2
-
-    e = pred - y
-    return np.hypot(e[:, 0], e[:, 1]), np.abs(se2.wrap_angle(e[:, 2]))
-
-
 def paired(a, b) -> dict:
     d = np.asarray(b) - np.asarray(a)
     return {"mean": float(d.mean()), "se": float(d.std(ddof=1) / np.sqrt(len(d)))}
@@ -57,7 +49,7 @@ def main():
     from pokeplan.dataset import Dataset
     from pokeplan.errors import PokeplanError
     from pokeplan.explore import explore
-    from pokeplan.model import load_model
+    from pokeplan.model import load_model, se2_errors
     from pokeplan.objects import load_object
 
     pairs = [p.split("=", 1) for p in args.models.split(",")]
@@ -99,7 +91,7 @@ def main():
             c = np.clip(com, m.com_range[:, 0], m.com_range[:, 1])  # a centre outside the range: its nearest point
             if np.any(c != com):
                 row.setdefault("clipped_for", []).append(k)
-            t, g = push_errors(m.at(c).predict(f), y)
+            t, g = se2_errors(m.at(c).predict(f), y)
             errs[k] = (t, g)
             per_model[k][0].append(t)
             per_model[k][1].append(g)

@@ -658,12 +658,12 @@ def _train_network(x_tr, y_tr, x_va, y_va, out_mean, out_scale, config: ModelCon
     layers.append(torch.nn.Linear(width, 3))
     net = torch.nn.Sequential(*layers)  # float32
     opt = torch.optim.Adam(net.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
-    judged = net  # the network validated, kept and returned: the trained one or its average
+    average = None
     if config.ema_decay > 0.0:
         from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
         average = AveragedModel(net, multi_avg_fn=get_ema_multi_avg_fn(config.ema_decay))
-        judged = average.module
+    judged = net if average is None else average.module  # the network validated, kept and returned
     def t32(a):
         return torch.as_tensor(np.asarray(a, dtype=np.float32))
 
@@ -683,7 +683,7 @@ def _train_network(x_tr, y_tr, x_va, y_va, out_mean, out_scale, config: ModelCon
             opt.zero_grad()
             loss.backward()
             opt.step()
-            if judged is not net:
+            if average is not None:
                 average.update_parameters(net)
             total += loss.item() * len(idx)
         net.eval()
